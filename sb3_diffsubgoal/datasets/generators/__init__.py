@@ -1,0 +1,6 @@
+"""Scripted non-expert data generators, one module per env family."""
+
+from sb3_diffsubgoal.datasets.generators.pointmaze import SUPPORTED_ENV_IDS as POINTMAZE_ENV_IDS
+from sb3_diffsubgoal.datasets.generators.pointmaze import MazePlanner, generate_pointmaze
+
+__all__ = ["POINTMAZE_ENV_IDS", "MazePlanner", "generate_pointmaze"]

@@ -1,0 +1,232 @@
+"""A HER replay buffer that also holds observation-only trajectories for the offline models."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.type_aliases import DictReplayBufferSamples
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
+from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
+
+from sb3_diffsubgoal.common.trajectories import TrajectoryStore
+
+RELABEL_REWARDS = ("env", "goal_reached")
+
+
+class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
+    """
+    :class:`~stable_baselines3.HerReplayBuffer` with the same signature and two additions.
+
+    * Online transitions are kept exactly as HER keeps them, but the relabelled goal can be the achieved goal at an
+      exponentially distributed offset (``future_offset_scale``, the paper's HER with scale k), and the reward can
+      be the method's ``0`` on reaching / ``-1`` otherwise, with termination on reaching (``relabel_reward``).
+    * A separate :class:`~sb3_diffsubgoal.common.trajectories.TrajectoryStore` (``self.trajectories``) holds
+      observation-only trajectories (offline datasets, and optionally finished online episodes) with the
+      trajectory-aware samplers the value function and the subgoal policy train on. Both parts are pickled by
+      ``save_replay_buffer`` and restored by ``load_replay_buffer``.
+
+    With the defaults it behaves like ``HerReplayBuffer``, so it also works as ``replay_buffer_class`` of plain SAC.
+
+    :param buffer_size: Max number of element in the buffer
+    :param observation_space: Observation space (a goal ``Dict`` space)
+    :param action_space: Action space
+    :param env: The training environment (needed for ``compute_reward``)
+    :param device: PyTorch device
+    :param n_envs: Number of parallel environments
+    :param optimize_memory_usage: Not supported (as for HerReplayBuffer)
+    :param handle_timeout_termination: Handle timeout termination (due to timelimit) separately
+    :param n_sampled_goal: Number of virtual transitions to create per real transition
+    :param goal_selection_strategy: "future", "final" or "episode"
+    :param copy_info_dict: Whether to copy the info dictionary and pass it to ``compute_reward``
+    :param future_offset_scale: With the "future" strategy, draw the goal offset from an exponential distribution
+        of this scale (clipped to the episode) instead of uniformly; ``None`` keeps HER's uniform offsets
+    :param zero_offset_prob: With ``future_offset_scale``, fraction of relabelled goals forced to offset 0
+    :param relabel_reward: "env" (rewards from ``env.compute_reward``, as HER) or "goal_reached" (0 and done when
+        the goal is reached, -1 otherwise; the env's stored rewards and terminations are not used)
+    :param goal_threshold: If set, "reached" means ``||achieved - desired|| <= goal_threshold``; otherwise a goal is
+        reached when ``compute_reward(achieved, desired)`` equals ``compute_reward(desired, desired)``
+    :param store_online_trajectories: Also copy each finished online episode into the trajectory store
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Dict,
+        action_space: spaces.Space,
+        env: VecEnv,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_sampled_goal: int = 4,
+        goal_selection_strategy: GoalSelectionStrategy | str = "future",
+        copy_info_dict: bool = False,
+        *,
+        future_offset_scale: float | None = None,
+        zero_offset_prob: float = 0.3,
+        relabel_reward: str = "env",
+        goal_threshold: float | None = None,
+        store_online_trajectories: bool = False,
+    ) -> None:
+        if relabel_reward not in RELABEL_REWARDS:
+            raise ValueError(f"relabel_reward must be one of {RELABEL_REWARDS}, got {relabel_reward!r}")
+        if future_offset_scale is not None and future_offset_scale <= 0:
+            raise ValueError(f"future_offset_scale must be > 0 (or None for uniform offsets), got {future_offset_scale}")
+        if not 0.0 <= zero_offset_prob <= 1.0:
+            raise ValueError(f"zero_offset_prob must be in [0, 1], got {zero_offset_prob}")
+        for key in ("observation", "achieved_goal", "desired_goal"):
+            if key not in observation_space.spaces:
+                raise ValueError(f"The observation space must be a goal Dict space with key {key!r}, got {observation_space}")
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            env,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+            n_sampled_goal=n_sampled_goal,
+            goal_selection_strategy=goal_selection_strategy,
+            copy_info_dict=copy_info_dict,
+        )
+        self.future_offset_scale = future_offset_scale
+        self.zero_offset_prob = zero_offset_prob
+        self.relabel_reward = relabel_reward
+        self.goal_threshold = goal_threshold
+        self.store_online_trajectories = store_online_trajectories
+        self.trajectories = TrajectoryStore(
+            int(np.prod(observation_space["observation"].shape)), int(np.prod(observation_space["achieved_goal"].shape))
+        )
+
+    # ----- online part (HER layout) -----
+    def add(  # type: ignore[override]
+        self,
+        obs: dict[str, np.ndarray],
+        next_obs: dict[str, np.ndarray],
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        super().add(obs, next_obs, action, reward, done, infos)
+        if self.store_online_trajectories:
+            for env_idx in np.flatnonzero(done):
+                self._copy_episode_to_trajectories(int(env_idx))
+
+    def _copy_episode_to_trajectories(self, env_idx: int) -> None:
+        last = (self.pos - 1) % self.buffer_size
+        length = int(self.ep_length[last, env_idx])
+        rows = (self.ep_start[last, env_idx] + np.arange(length)) % self.buffer_size
+        observation = np.concatenate(
+            [self.observations["observation"][rows, env_idx], self.next_observations["observation"][rows[-1:], env_idx]]
+        )
+        achieved_goal = np.concatenate(
+            [self.observations["achieved_goal"][rows, env_idx], self.next_observations["achieved_goal"][rows[-1:], env_idx]]
+        )
+        self.trajectories.add_trajectory(
+            observation.reshape(length + 1, -1), achieved_goal.reshape(length + 1, -1), online=True
+        )
+
+    def _sample_goals(self, batch_indices: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        if self.future_offset_scale is None or self.goal_selection_strategy != GoalSelectionStrategy.FUTURE:
+            return super()._sample_goals(batch_indices, env_indices)
+        batch_ep_start = self.ep_start[batch_indices, env_indices]
+        batch_ep_length = self.ep_length[batch_indices, env_indices]
+        current = (batch_indices - batch_ep_start) % self.buffer_size
+        offsets = np.floor(np.random.exponential(self.future_offset_scale, size=len(batch_indices))).astype(np.int64)
+        offsets[np.random.rand(len(batch_indices)) < self.zero_offset_prob] = 0
+        in_episode = np.minimum(current + offsets, batch_ep_length - 1)
+        transition_indices = (in_episode + batch_ep_start) % self.buffer_size
+        return self.next_observations["achieved_goal"][transition_indices, env_indices]
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> DictReplayBufferSamples:  # type: ignore[override]
+        samples = super().sample(batch_size, env)
+        if self.relabel_reward == "env":
+            return samples
+        reached = self.goal_reached(
+            samples.next_observations["achieved_goal"].cpu().numpy(), samples.observations["desired_goal"].cpu().numpy()
+        )
+        reached_tensor = self.to_torch(reached.astype(np.float32)).reshape(-1, 1)
+        return samples._replace(rewards=reached_tensor - 1.0, dones=reached_tensor)
+
+    # ----- success test shared by both parts -----
+    def goal_reached(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
+        """
+        Whether each achieved goal reaches the matching desired goal.
+
+        :param achieved_goal: Array (batch, goal_dim)
+        :param desired_goal: Array (batch, goal_dim)
+        :return: Boolean array (batch,)
+        """
+        if self.goal_threshold is not None:
+            return np.linalg.norm(achieved_goal - desired_goal, axis=-1) <= self.goal_threshold
+        assert self.env is not None, "The buffer needs its env (compute_reward) to test goal reaching"
+        infos = [{} for _ in range(len(achieved_goal))]
+        reward = self.env.env_method("compute_reward", achieved_goal, desired_goal, infos, indices=[0])[0]
+        reward_at_goal = self.env.env_method("compute_reward", desired_goal, desired_goal, infos, indices=[0])[0]
+        return np.isclose(np.asarray(reward, dtype=np.float64), np.asarray(reward_at_goal, dtype=np.float64))
+
+    # ----- observation-only part -----
+    def add_trajectories(self, observations: list[np.ndarray] | Any, achieved_goals: list[np.ndarray] | None = None) -> None:
+        """
+        Add observation-only trajectories, from an :class:`~sb3_diffsubgoal.datasets.ObservationDataset` or from
+        matching lists of ``observation (T + 1, D)`` and ``achieved_goal (T + 1, G)`` arrays.
+
+        :param observations: A dataset, or a list of observation arrays
+        :param achieved_goals: The list of achieved-goal arrays (when ``observations`` is a list)
+        """
+        if achieved_goals is None:
+            for episode in observations.iter_episodes():
+                self.trajectories.add_trajectory(episode["observation"], episode["achieved_goal"])
+            return
+        for observation, achieved_goal in zip(observations, achieved_goals, strict=True):
+            self.trajectories.add_trajectory(observation, achieved_goal)
+
+    def sample_value_batch(self, batch_size: int, gamma: float) -> dict[str, np.ndarray]:
+        """
+        Transitions with goals for the state-goal value function (appendix A.2).
+
+        :param batch_size: Number of transitions
+        :param gamma: Discount of the geometric future-goal offsets
+        :return: ``observation``, ``next_observation``, ``goal``, ``reward`` (0 reached, -1 otherwise) and
+            ``mask`` (0 reached, 1 otherwise); success is tested on the current state, as in the reference
+        """
+        store = self.trajectories
+        indices = store.sample_transition_indices(batch_size)
+        goal_indices = store.sample_value_goals(indices, gamma)
+        goals = store.achieved_goals[goal_indices]
+        reached = self.goal_reached(store.achieved_goals[indices], goals).astype(np.float32)
+        return {
+            "observation": store.observations[indices],
+            "next_observation": store.observations[indices + 1],
+            "goal": goals,
+            "reward": reached - 1.0,
+            "mask": 1.0 - reached,
+        }
+
+    def sample_subgoal_batch(self, batch_size: int, subgoal_steps: int) -> dict[str, np.ndarray]:
+        """
+        Training tuples for the high-level policy (appendix A.2).
+
+        :param batch_size: Number of tuples
+        :param subgoal_steps: The subgoal horizon k
+        :return: ``observation``, ``goal``, ``subgoal`` (goal space target) and ``subgoal_observation`` (the state
+            whose achieved goal is the target, for the advantage of Eq. 14)
+        """
+        store = self.trajectories
+        indices = store.sample_transition_indices(batch_size)
+        goal_indices, subgoal_indices = store.sample_subgoal_targets(indices, subgoal_steps)
+        return {
+            "observation": store.observations[indices],
+            "goal": store.achieved_goals[goal_indices],
+            "subgoal": store.achieved_goals[subgoal_indices],
+            "subgoal_observation": store.observations[subgoal_indices],
+        }
+
+
+__all__ = ["DiffSubgoalHerReplayBuffer"]

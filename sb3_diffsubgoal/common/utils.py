@@ -1,0 +1,99 @@
+"""Small torch helpers shared by the offline models and the algorithm."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch as th
+from torch import nn
+
+
+def build_mlp(
+    input_dim: int,
+    output_dim: int,
+    net_arch: Sequence[int],
+    activation_fn: type[nn.Module] = nn.ReLU,
+    layer_norm: bool = False,
+) -> nn.Sequential:
+    """
+    Build a multi-layer perceptron ``Linear -> [LayerNorm] -> activation`` per hidden layer, then a linear output.
+
+    :param input_dim: Size of the input vector
+    :param output_dim: Size of the output vector
+    :param net_arch: Width of each hidden layer
+    :param activation_fn: Activation class applied after each hidden layer
+    :param layer_norm: Whether to add a LayerNorm after each hidden linear layer
+    :return: The network
+    """
+    layers: list[nn.Module] = []
+    last_dim = input_dim
+    for width in net_arch:
+        layers.append(nn.Linear(last_dim, width))
+        if layer_norm:
+            layers.append(nn.LayerNorm(width))
+        layers.append(activation_fn())
+        last_dim = width
+    layers.append(nn.Linear(last_dim, output_dim))
+    return nn.Sequential(*layers)
+
+
+class Normalizer(nn.Module):
+    """
+    Per-dimension affine normalisation ``(x - mean) / std`` whose statistics are module buffers,
+    so they are saved and restored with the model (no VecNormalize needed).
+    It also keeps the data bounds, used to clip generated goals to the region the data covers.
+
+    :param dim: Size of the vectors to normalise
+    """
+
+    mean: th.Tensor
+    std: th.Tensor
+    low: th.Tensor
+    high: th.Tensor
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.register_buffer("mean", th.zeros(dim))
+        self.register_buffer("std", th.ones(dim))
+        self.register_buffer("low", th.full((dim,), -np.inf))
+        self.register_buffer("high", th.full((dim,), np.inf))
+
+    def fit(self, data: np.ndarray, min_std: float = 1e-3) -> None:
+        """
+        Set the statistics from a data matrix.
+
+        :param data: Array of shape (n, dim)
+        :param min_std: Lower bound on the standard deviation, so constant dimensions stay finite
+        """
+        data = np.asarray(data, dtype=np.float64)
+        self.mean.copy_(th.as_tensor(data.mean(axis=0)))
+        self.std.copy_(th.as_tensor(np.maximum(data.std(axis=0), min_std)))
+        self.low.copy_(th.as_tensor(data.min(axis=0)))
+        self.high.copy_(th.as_tensor(data.max(axis=0)))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return (x - self.mean) / self.std
+
+    def unnormalize(self, x: th.Tensor) -> th.Tensor:
+        return x * self.std + self.mean
+
+    def clip(self, x: th.Tensor) -> th.Tensor:
+        """Clip un-normalised vectors to the bounds of the data the statistics were fitted on."""
+        return th.maximum(th.minimum(x, self.high), self.low)
+
+
+def linear_schedule_value(start: float, end: float, duration: int, step: int) -> float:
+    """
+    Value of a linear schedule from ``start`` to ``end`` over ``duration`` steps, constant afterwards.
+
+    :param start: Value at step 0
+    :param end: Value from step ``duration`` on
+    :param duration: Number of steps of the ramp (0: always ``end``)
+    :param step: Current step
+    :return: The scheduled value
+    """
+    if duration <= 0:
+        return end
+    fraction = min(max(step, 0) / duration, 1.0)
+    return start + fraction * (end - start)

@@ -1,0 +1,69 @@
+"""Env adapters: report goal success under the key SB3 reads, for every goal env."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
+
+SUCCESS_KEYS = ("success", "goal_achieved")
+
+
+def copy_success_key(info: dict[str, Any]) -> dict[str, Any]:
+    """
+    Copy ``info["success"]`` (PointMaze, AntMaze, metaworld, OGBench) to ``info["is_success"]``, the key SB3 uses
+    for ``rollout/success_rate`` and EvalCallback; an existing ``is_success`` is kept.
+
+    :param info: One step's info dict (modified in place)
+    :return: The same dict
+    """
+    if "is_success" not in info:
+        for key in SUCCESS_KEYS:
+            if key in info:
+                info["is_success"] = bool(info[key])
+                break
+    return info
+
+
+class SuccessInfoWrapper(gym.Wrapper):
+    """Gym wrapper applying :func:`copy_success_key` to every step's info."""
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        return observation, reward, terminated, truncated, copy_success_key(info)
+
+
+class VecSuccessInfoWrapper(VecEnvWrapper):
+    """VecEnv wrapper applying :func:`copy_success_key` to every env's info (DiffSubgoal adds it itself)."""
+
+    def __init__(self, venv: VecEnv) -> None:
+        super().__init__(venv)
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self) -> VecEnvStepReturn:
+        observations, rewards, dones, infos = self.venv.step_wait()
+        return observations, rewards, dones, [copy_success_key(info) for info in infos]
+
+
+def make_goal_env(env_id: str, **kwargs: Any) -> gym.Env:
+    """
+    ``gym.make`` for goal envs with gymnasium-robotics registered and success reported as ``is_success``
+    (use it for EvalCallback's eval env).
+
+    :param env_id: Registered env id, e.g. ``"PointMaze_UMaze-v3"``
+    :param kwargs: Passed to ``gym.make`` (e.g. ``continuing_task=False``)
+    :return: The wrapped env
+    """
+    register_robotics_envs()
+    return SuccessInfoWrapper(gym.make(env_id, **kwargs))
+
+
+def register_robotics_envs() -> None:
+    """Register gymnasium-robotics envs (gymnasium 1.x does not do it on import)."""
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)

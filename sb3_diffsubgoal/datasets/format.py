@@ -1,0 +1,520 @@
+"""
+Observation-only goal-reaching datasets.
+
+Trajectories are stored flat: all states of all episodes are concatenated along the first axis and
+``episode_lengths[e]`` gives the number of states (``T_e + 1``) of episode ``e``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+REQUIRED_KEYS = ("observation", "achieved_goal", "episode_lengths")
+GOAL_SPACE_KEYS = ("observation", "achieved_goal", "desired_goal")
+
+
+class DatasetError(ValueError):
+    """Raised when a dataset file or array is malformed or does not match an environment."""
+
+
+class ObservationDataset:
+    """
+    Observation-only goal-reaching trajectories stored as flat arrays.
+
+    :param observation: Observations of all states of all episodes, shape ``(N, D)``.
+    :param achieved_goal: Achieved goals of all states, shape ``(N, G)``.
+    :param episode_lengths: Number of states (``T_e + 1``) of each episode, shape ``(E,)``; must sum to ``N``.
+    :param actions: Optional actions, one row per transition, shape ``(N - E, A)``.
+    :param metadata: Free-form JSON-serializable information (env id, generator, seed, versions, ...).
+    :param source: Where the data comes from (a file path), used in error messages.
+    """
+
+    def __init__(
+        self,
+        observation: np.ndarray,
+        achieved_goal: np.ndarray,
+        episode_lengths: np.ndarray,
+        actions: np.ndarray | None = None,
+        metadata: dict[str, Any] | None = None,
+        source: str = "<in memory>",
+    ) -> None:
+        self.source = str(source)
+        self.observation = _as_float_array(observation, "observation", self.source)
+        self.achieved_goal = _as_float_array(achieved_goal, "achieved_goal", self.source)
+        self.episode_lengths = _as_int_array(episode_lengths, self.source)
+        self.actions = None if actions is None else _as_float_array(actions, "actions", self.source)
+        self.metadata: dict[str, Any] = dict(metadata) if metadata is not None else {}
+        self.validate()
+
+    @classmethod
+    def from_episodes(
+        cls,
+        episodes: list[dict[str, np.ndarray]],
+        metadata: dict[str, Any] | None = None,
+        source: str = "<in memory>",
+    ) -> ObservationDataset:
+        """
+        Build a dataset from a list of per-episode arrays.
+
+        :param episodes: One dict per episode with ``"observation"`` ``(T+1, D)``, ``"achieved_goal"`` ``(T+1, G)``
+            and optionally ``"actions"`` ``(T, A)`` (either all episodes have actions or none).
+        :param metadata: Free-form metadata stored with the dataset.
+        :param source: Name used in error messages.
+        :return: The flat dataset.
+        """
+        if len(episodes) == 0:
+            raise DatasetError(f"{source}: empty dataset (0 episodes)")
+        with_actions = ["actions" in episode for episode in episodes]
+        if any(with_actions) and not all(with_actions):
+            missing = with_actions.index(False)
+            raise DatasetError(f"{source}: key 'actions' is present in some episodes but missing in episode {missing}")
+        for index, episode in enumerate(episodes):
+            for key in ("observation", "achieved_goal"):
+                if key not in episode:
+                    raise DatasetError(f"{source}: episode {index} has no key '{key}' (found keys: {sorted(episode)})")
+        actions = np.concatenate([episode["actions"] for episode in episodes]) if all(with_actions) else None
+        return cls(
+            observation=np.concatenate([episode["observation"] for episode in episodes]),
+            achieved_goal=np.concatenate([episode["achieved_goal"] for episode in episodes]),
+            episode_lengths=np.array([len(episode["observation"]) for episode in episodes], dtype=np.int64),
+            actions=actions,
+            metadata=metadata,
+            source=source,
+        )
+
+    @property
+    def n_episodes(self) -> int:
+        """Number of episodes ``E``."""
+        return len(self.episode_lengths)
+
+    @property
+    def n_states(self) -> int:
+        """Number of states ``N`` (all episodes together)."""
+        return len(self.observation)
+
+    @property
+    def n_transitions(self) -> int:
+        """Number of transitions ``N - E``."""
+        return self.n_states - self.n_episodes
+
+    @property
+    def observation_dim(self) -> int:
+        """Dimension ``D`` of the observations."""
+        return self.observation.shape[1]
+
+    @property
+    def goal_dim(self) -> int:
+        """Dimension ``G`` of the achieved goals."""
+        return self.achieved_goal.shape[1]
+
+    @property
+    def episode_starts(self) -> np.ndarray:
+        """Index of the first state of each episode in the flat arrays, shape ``(E,)``."""
+        return np.concatenate(([0], np.cumsum(self.episode_lengths)[:-1])).astype(np.int64)
+
+    def episode(self, index: int) -> dict[str, np.ndarray]:
+        """
+        Return one episode as a dict of array views.
+
+        :param index: Episode index (negative indices count from the end).
+        :return: Dict with ``"observation"`` ``(T+1, D)``, ``"achieved_goal"`` ``(T+1, G)`` and,
+            when present, ``"actions"`` ``(T, A)``.
+        """
+        if not -self.n_episodes <= index < self.n_episodes:
+            raise IndexError(f"episode index {index} out of range for {self.n_episodes} episodes")
+        index %= self.n_episodes
+        start = int(self.episode_starts[index])
+        stop = start + int(self.episode_lengths[index])
+        episode = {"observation": self.observation[start:stop], "achieved_goal": self.achieved_goal[start:stop]}
+        if self.actions is not None:
+            action_start = start - index
+            episode["actions"] = self.actions[action_start : action_start + stop - start - 1]
+        return episode
+
+    def iter_episodes(self) -> Iterator[dict[str, np.ndarray]]:
+        """
+        Iterate over the episodes in order.
+
+        :return: An iterator of dicts as returned by :meth:`episode`.
+        """
+        for index in range(self.n_episodes):
+            yield self.episode(index)
+
+    def validate(self) -> None:
+        """
+        Check shapes, lengths and values; raise :class:`DatasetError` describing the first problem found.
+        """
+        _check_2d(self.observation, "observation", self.source)
+        _check_2d(self.achieved_goal, "achieved_goal", self.source)
+        _check_episode_lengths(self.episode_lengths, len(self.observation), self.source)
+        if len(self.achieved_goal) != len(self.observation):
+            raise DatasetError(
+                f"{self.source}: key 'observation' has {len(self.observation)} rows but key 'achieved_goal' has "
+                f"{len(self.achieved_goal)} rows (shapes {self.observation.shape} and {self.achieved_goal.shape})"
+            )
+        if self.actions is not None:
+            _check_2d(self.actions, "actions", self.source)
+            _check_action_rows(self.actions, self.episode_lengths, self.source)
+        for key in ("observation", "achieved_goal", "actions"):
+            value = getattr(self, key)
+            if value is not None:
+                _check_finite(value, key, self._episode_of_row(key), self.source)
+
+    def check_compatible(self, observation_space: spaces.Dict | Any) -> None:
+        """
+        Check that the dataset dims match a goal-conditioned ``Dict`` observation space.
+
+        :param observation_space: A ``gymnasium.spaces.Dict`` with ``observation``, ``achieved_goal`` and
+            ``desired_goal`` keys, or an env whose ``observation_space`` is one.
+        """
+        space = _observation_space_of(observation_space)
+        if not isinstance(space, spaces.Dict):
+            raise DatasetError(
+                f"{self.source}: the env observation space is {type(space).__name__}, not a goal Dict space with keys "
+                f"{list(GOAL_SPACE_KEYS)}"
+            )
+        missing = [key for key in GOAL_SPACE_KEYS if key not in space.spaces]
+        if missing:
+            raise DatasetError(
+                f"{self.source}: the env observation space is not a goal Dict space: missing key(s) {missing} "
+                f"(found keys: {list(space.spaces)})"
+            )
+        for key, dim in (("observation", self.observation_dim), ("achieved_goal", self.goal_dim)):
+            env_shape = space[key].shape
+            if env_shape != (dim,):
+                raise DatasetError(
+                    f"{self.source}: key '{key}' has dim {dim} in the dataset but the env '{key}' space has shape "
+                    f"{env_shape} (dim {env_shape[-1] if env_shape else 0})"
+                )
+
+    def save(self, path: str | os.PathLike) -> str:
+        """
+        Save the dataset as a compressed ``.npz`` file.
+
+        :param path: Destination; ``.npz`` is appended when missing (as numpy does).
+        :return: The path of the written file.
+        """
+        path = str(path)
+        if not path.endswith(".npz"):
+            path += ".npz"
+        arrays = {
+            "observation": self.observation,
+            "achieved_goal": self.achieved_goal,
+            "episode_lengths": self.episode_lengths,
+            "metadata": np.array(json.dumps(self.metadata, default=_json_default)),
+        }
+        if self.actions is not None:
+            arrays["actions"] = self.actions
+        np.savez_compressed(path, **arrays)
+        return path
+
+    def _episode_of_row(self, key: str) -> Callable[[int], int]:
+        """
+        Map a row index of one of the flat arrays to its episode index.
+
+        :param key: Array name; ``"actions"`` has one row fewer per episode than the state arrays.
+        :return: A function from row index to episode index.
+        """
+        rows_per_episode = self.episode_lengths - 1 if key == "actions" else self.episode_lengths
+        ends = np.cumsum(rows_per_episode)
+        return lambda row: int(np.searchsorted(ends, row, side="right"))
+
+    def __repr__(self) -> str:
+        return (
+            f"ObservationDataset(n_episodes={self.n_episodes}, n_states={self.n_states}, "
+            f"observation_dim={self.observation_dim}, goal_dim={self.goal_dim}, "
+            f"actions={'yes' if self.actions is not None else 'no'}, source={self.source!r})"
+        )
+
+
+def _as_float_array(value: np.ndarray, key: str, source: str) -> np.ndarray:
+    """
+    Convert an array-like to float32.
+
+    :param value: Array-like of numbers.
+    :param key: Its name in the dataset.
+    :param source: Name used in error messages.
+    :return: The float32 array.
+    """
+    try:
+        return np.asarray(value, dtype=np.float32)
+    except (TypeError, ValueError) as error:
+        raise DatasetError(f"{source}: key '{key}' cannot be converted to float32 ({error})") from error
+
+
+def _as_int_array(episode_lengths: np.ndarray, source: str) -> np.ndarray:
+    """
+    Convert episode lengths to a 1-D int64 array.
+
+    :param episode_lengths: Array-like of episode lengths.
+    :param source: Name used in error messages.
+    :return: The int64 array.
+    """
+    lengths = np.asarray(episode_lengths)
+    if lengths.ndim != 1:
+        raise DatasetError(f"{source}: key 'episode_lengths' must be 1-D, got shape {lengths.shape}")
+    if lengths.size and not np.issubdtype(lengths.dtype, np.integer):
+        if not np.issubdtype(lengths.dtype, np.floating) or not np.all(np.isfinite(lengths) & (lengths == np.round(lengths))):
+            raise DatasetError(f"{source}: key 'episode_lengths' must hold integers, got dtype {lengths.dtype}")
+    return lengths.astype(np.int64)
+
+
+def _check_2d(array: np.ndarray, key: str, source: str) -> None:
+    """
+    Raise when an array is not 2-D.
+
+    :param array: The array to check.
+    :param key: Its name in the dataset.
+    :param source: Name used in error messages.
+    """
+    if array.ndim != 2:
+        raise DatasetError(f"{source}: key '{key}' must be 2-D (rows, dim), got shape {array.shape}")
+
+
+def _check_episode_lengths(episode_lengths: np.ndarray, n_states: int, source: str) -> None:
+    """
+    Raise for an empty dataset, too short episodes or lengths not summing to the number of states.
+
+    :param episode_lengths: Number of states of each episode.
+    :param n_states: Number of rows of the state arrays.
+    :param source: Name used in error messages.
+    """
+    if len(episode_lengths) == 0:
+        raise DatasetError(f"{source}: empty dataset (0 episodes, key 'episode_lengths' has shape {episode_lengths.shape})")
+    short = np.flatnonzero(episode_lengths < 2)
+    if short.size:
+        raise DatasetError(
+            f"{source}: key 'episode_lengths': {short.size} episode(s) have fewer than 2 states (at least one transition "
+            f"is needed); first is episode {short[0]} with {episode_lengths[short[0]]} state(s)"
+        )
+    total = int(episode_lengths.sum())
+    if total != n_states:
+        raise DatasetError(f"{source}: key 'episode_lengths' sums to {total} states but key 'observation' has {n_states} rows")
+
+
+def _check_action_rows(actions: np.ndarray, episode_lengths: np.ndarray, source: str) -> None:
+    """
+    Raise when the actions do not have one row per transition.
+
+    :param actions: Flat actions.
+    :param episode_lengths: Number of states of each episode.
+    :param source: Name used in error messages.
+    """
+    expected = int(episode_lengths.sum()) - len(episode_lengths)
+    if len(actions) != expected:
+        raise DatasetError(
+            f"{source}: key 'actions' has {len(actions)} rows (shape {actions.shape}) but the dataset has {expected} "
+            f"transitions (one action per transition: n_states - n_episodes)"
+        )
+
+
+def _check_finite(array: np.ndarray, key: str, episode_of_row: Callable[[int], int], source: str) -> None:
+    """
+    Raise when an array holds NaN or inf values.
+
+    :param array: The 2-D array to check.
+    :param key: Its name in the dataset.
+    :param episode_of_row: Maps a row index to its episode index.
+    :param source: Name used in error messages.
+    """
+    bad = ~np.isfinite(array)
+    n_bad = int(bad.sum())
+    if n_bad == 0:
+        return
+    first = int(np.flatnonzero(bad)[0])
+    row, column = divmod(first, array.shape[1])
+    n_nan = int(np.isnan(array).sum())
+    raise DatasetError(
+        f"{source}: key '{key}' (shape {array.shape}) has {n_bad} non-finite value(s) ({n_nan} NaN, {n_bad - n_nan} inf); "
+        f"first at flat index {first} (row {row}, column {column}, episode {episode_of_row(row)}): {array[row, column]}"
+    )
+
+
+def _observation_space_of(space_or_env: spaces.Space | Any) -> spaces.Space:
+    """
+    Return the observation space of an env, or the argument itself when it is already a space.
+
+    :param space_or_env: A gymnasium space or an object with an ``observation_space`` attribute.
+    :return: The observation space.
+    """
+    if isinstance(space_or_env, spaces.Space):
+        return space_or_env
+    if hasattr(space_or_env, "observation_space"):
+        return space_or_env.observation_space
+    raise TypeError(f"expected a gymnasium Dict space or an env, got {type(space_or_env).__name__}")
+
+
+def _json_default(value: Any) -> Any:
+    """
+    Convert numpy scalars and arrays for ``json.dumps``.
+
+    :param value: A value json cannot serialize by itself.
+    :return: A JSON-serializable equivalent.
+    """
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"metadata value of type {type(value).__name__} is not JSON serializable")
+
+
+def load_dataset(path: str | os.PathLike, env: Any | None = None) -> ObservationDataset:
+    """
+    Load an observation dataset from disk, validate it and optionally check it against an env.
+
+    :param path: Path of the dataset file (``.npz``; ``.npz`` is tried as a suffix when the bare path does not exist).
+    :param env: Optional gymnasium env or goal ``Dict`` observation space to check the dims against.
+    :return: The validated dataset.
+    """
+    path = _resolve_path(path)
+    loader = _LOADERS.get(_detect_format(path), _load_npz)
+    dataset = loader(path)
+    if env is not None:
+        dataset.check_compatible(env)
+    return dataset
+
+
+def _resolve_path(path: str | os.PathLike) -> str:
+    """
+    Return the path of an existing dataset file.
+
+    :param path: Path given by the user.
+    :return: ``path`` or ``path + ".npz"``, whichever exists.
+    """
+    path = os.fspath(path)
+    if os.path.isfile(path):
+        return path
+    if not path.endswith(".npz") and os.path.isfile(path + ".npz"):
+        return path + ".npz"
+    raise FileNotFoundError(f"dataset file not found: {path}")
+
+
+def _detect_format(path: str) -> str:
+    """
+    Guess the storage format of a dataset file.
+
+    :param path: Path of an existing file.
+    :return: A key of ``_LOADERS``.
+    """
+    return "npz"
+
+
+def _load_npz(path: str) -> ObservationDataset:
+    """
+    Read a dataset written by :meth:`ObservationDataset.save`.
+
+    :param path: Path of the ``.npz`` file.
+    :return: The validated dataset (``source`` is the path).
+    """
+    arrays = _read_npz_arrays(path)
+    missing = [key for key in REQUIRED_KEYS if key not in arrays]
+    if len(missing) == len(REQUIRED_KEYS):
+        raise DatasetError(
+            f"{path} is not a dataset file: it has none of the required keys {list(REQUIRED_KEYS)} "
+            f"(found keys: {sorted(arrays)})"
+        )
+    if missing:
+        raise DatasetError(f"{path}: missing required key '{missing[0]}' (found keys: {sorted(arrays)})")
+    return ObservationDataset(
+        observation=arrays["observation"],
+        achieved_goal=arrays["achieved_goal"],
+        episode_lengths=arrays["episode_lengths"],
+        actions=arrays.get("actions"),
+        metadata=_parse_metadata(arrays.get("metadata"), path),
+        source=path,
+    )
+
+
+def _read_npz_arrays(path: str) -> dict[str, np.ndarray]:
+    """
+    Read all arrays of an ``.npz`` archive into memory.
+
+    :param path: Path of the file.
+    :return: Dict from key to array.
+    """
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise DatasetError(f"{path} is not a dataset file: cannot read it as an .npz archive ({error})") from error
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise DatasetError(f"{path} is not a dataset file: expected an .npz archive, got a single .npy array")
+    try:
+        with data:
+            return {key: data[key] for key in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise DatasetError(f"{path} is not a dataset file: cannot read its arrays ({error})") from error
+
+
+def _parse_metadata(raw: np.ndarray | None, path: str) -> dict[str, Any]:
+    """
+    Decode the JSON metadata stored in a 0-d string array.
+
+    :param raw: The stored array, or None when absent.
+    :param path: Path used in error messages.
+    :return: The metadata dict (empty when absent).
+    """
+    if raw is None:
+        return {}
+    try:
+        metadata = json.loads(str(raw.item() if raw.ndim == 0 else raw))
+    except (json.JSONDecodeError, ValueError) as error:
+        raise DatasetError(f"{path}: key 'metadata' is not a JSON string ({error})") from error
+    if not isinstance(metadata, dict):
+        raise DatasetError(f"{path}: key 'metadata' must encode a JSON object, got {type(metadata).__name__}")
+    return metadata
+
+
+_LOADERS: dict[str, Callable[[str], ObservationDataset]] = {"npz": _load_npz}
+
+
+def summarize_dataset(dataset: ObservationDataset) -> str:
+    """
+    Human-readable multi-line summary of a dataset.
+
+    :param dataset: The dataset to describe.
+    :return: The summary text.
+    """
+    lengths = dataset.episode_lengths
+    goal_low = dataset.achieved_goal.min(axis=0)
+    goal_high = dataset.achieved_goal.max(axis=0)
+    bounds = ", ".join(f"[{low:.3f}, {high:.3f}]" for low, high in zip(goal_low, goal_high, strict=True))
+    arrays = [dataset.observation, dataset.achieved_goal] + ([dataset.actions] if dataset.actions is not None else [])
+    n_nan = sum(int(np.isnan(array).sum()) for array in arrays)
+    actions = f"yes, dim {dataset.actions.shape[1]}" if dataset.actions is not None else "no (observation-only)"
+    lines = [
+        f"ObservationDataset from {dataset.source}",
+        f"  episodes:        {dataset.n_episodes}",
+        f"  states:          {dataset.n_states}",
+        f"  transitions:     {dataset.n_transitions}",
+        f"  observation dim: {dataset.observation_dim}",
+        f"  goal dim:        {dataset.goal_dim}",
+        f"  episode length (states): min {lengths.min()}, mean {lengths.mean():.1f}, max {lengths.max()}",
+        f"  achieved_goal bounds per dim: {bounds}",
+        f"  actions:         {actions}",
+        f"  NaN values:      {n_nan}",
+    ]
+    lines.append("  metadata:" + ("" if dataset.metadata else " (none)"))
+    lines.extend(f"    {key}: {_short(value)}" for key, value in dataset.metadata.items())
+    return "\n".join(lines)
+
+
+def _short(value: Any, max_chars: int = 100) -> str:
+    """
+    String form of a metadata value, truncated to ``max_chars`` characters.
+
+    :param value: The value.
+    :param max_chars: Maximum length.
+    :return: The (possibly truncated) string.
+    """
+    text = str(value)
+    return text if len(text) <= max_chars else text[: max_chars - 3] + "..."

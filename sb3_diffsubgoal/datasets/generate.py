@@ -1,0 +1,106 @@
+"""Dispatch dataset generation to the generator registered for an env id."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from sb3_diffsubgoal.datasets.format import ObservationDataset
+from sb3_diffsubgoal.datasets.generators.pointmaze import SUPPORTED_ENV_IDS as POINTMAZE_ENV_IDS
+from sb3_diffsubgoal.datasets.generators.pointmaze import generate_pointmaze
+
+
+@dataclass(frozen=True)
+class GeneratorSpec:
+    """
+    A dataset generator and the env ids it handles.
+
+    :param name: Short name of the generator.
+    :param prefix: Env ids starting with this prefix are dispatched to ``function``.
+    :param function: ``function(env_id, n_steps, seed=..., keep_actions=..., progress_bar=..., [noise=...], **kwargs)``.
+    :param env_ids: Env ids known to work (listed in error messages).
+    """
+
+    name: str
+    prefix: str
+    function: Callable[..., ObservationDataset]
+    env_ids: tuple[str, ...]
+
+    def matches(self, env_id: str) -> bool:
+        """
+        Whether this generator handles an env id.
+
+        :param env_id: Env id.
+        :return: True when ``env_id`` is listed or starts with the prefix.
+        """
+        return env_id in self.env_ids or env_id.startswith(self.prefix)
+
+
+_GENERATORS: list[GeneratorSpec] = []
+
+
+def register_generator(name: str, prefix: str, function: Callable[..., ObservationDataset], env_ids: tuple[str, ...]) -> None:
+    """
+    Register a generator for the env ids starting with ``prefix`` (later registrations take precedence).
+
+    :param name: Short name of the generator.
+    :param prefix: Env id prefix, e.g. ``"PointMaze_"``.
+    :param function: The generator function.
+    :param env_ids: Env ids known to work.
+    """
+    _GENERATORS.insert(0, GeneratorSpec(name, prefix, function, tuple(env_ids)))
+
+
+def supported_env_ids() -> list[str]:
+    """
+    Env ids of all registered generators.
+
+    :return: The sorted list of supported env ids.
+    """
+    return sorted({env_id for spec in _GENERATORS for env_id in spec.env_ids})
+
+
+def find_generator(env_id: str) -> GeneratorSpec:
+    """
+    Look up the generator for an env id.
+
+    :param env_id: Env id.
+    :return: The registered generator.
+    """
+    for spec in _GENERATORS:
+        if spec.matches(env_id):
+            return spec
+    raise ValueError(f"no dataset generator for env id {env_id!r}; supported env ids: {', '.join(supported_env_ids())}")
+
+
+def generate_dataset(
+    env_id: str,
+    n_steps: int,
+    seed: int = 0,
+    noise: float | None = None,
+    keep_actions: bool = False,
+    progress_bar: bool = True,
+    **kwargs: Any,
+) -> ObservationDataset:
+    """
+    Generate a non-expert observation dataset for an env with its scripted generator.
+
+    :param env_id: Env id, e.g. ``"PointMaze_Medium-v3"``.
+    :param n_steps: Number of env steps (transitions) to collect.
+    :param seed: Seed of the env and of the controller.
+    :param noise: Action noise; None uses the generator's default.
+    :param keep_actions: Whether to store the actions.
+    :param progress_bar: Whether to show a progress bar.
+    :param kwargs: Generator-specific options (e.g. ``episode_length``, ``maze_map`` for PointMaze).
+    :return: The generated dataset.
+    """
+    if n_steps <= 0:
+        raise ValueError(f"n_steps must be positive, got {n_steps}")
+    spec = find_generator(env_id)
+    if noise is not None:
+        kwargs["noise"] = noise
+    return spec.function(env_id, n_steps, seed=seed, keep_actions=keep_actions, progress_bar=progress_bar, **kwargs)
+
+
+register_generator("pointmaze", "PointMaze_", generate_pointmaze, POINTMAZE_ENV_IDS)

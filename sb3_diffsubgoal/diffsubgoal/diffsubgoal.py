@@ -1,0 +1,681 @@
+"""DiffSubgoal: goal-reaching SAC guided by diffusion subgoals learned from action-free observations."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import VecEnv, is_vecenv_wrapped
+from torch.nn import functional as F
+
+from sb3_diffsubgoal.common.buffers import DiffSubgoalHerReplayBuffer
+from sb3_diffsubgoal.common.rnd import RND
+from sb3_diffsubgoal.common.utils import linear_schedule_value
+from sb3_diffsubgoal.common.wrappers import VecSuccessInfoWrapper
+from sb3_diffsubgoal.datasets import ObservationDataset, load_dataset
+from sb3_diffsubgoal.diffsubgoal.losses import guidance_critic_loss, guided_actor_loss, intrinsic_reward
+from sb3_diffsubgoal.diffsubgoal.policies import DiffSubgoalPolicy, MultiInputPolicy
+from sb3_diffsubgoal.subgoals.diffusion import DiffusionSubgoalPolicy
+from sb3_diffsubgoal.subgoals.pretrain import SubgoalTrainer
+from sb3_diffsubgoal.subgoals.value import GoalValueNetwork
+
+SelfDiffSubgoal = TypeVar("SelfDiffSubgoal", bound="DiffSubgoal")
+
+# Per-env rollout state carried by ``predict``: (subgoals (n_envs, goal_dim), steps since each was proposed (n_envs,))
+SubgoalState = tuple[np.ndarray, np.ndarray]
+
+
+class DiffSubgoal(SAC):
+    """
+    Goal-reaching policy learning from non-expert, action-free observations with diffusion subgoal guidance
+    (Huang et al., CoRL 2024, https://arxiv.org/abs/2409.03996).
+
+    Offline (once, inside ``learn``): a state-goal value V(s, g) (goal-conditioned IQL) and a diffusion high-level
+    policy pi_h(g_sub | s, g) are trained on observation-only trajectories. Online: a low-level SAC acts on
+    ``{observation, achieved_goal, desired_goal := g_sub}``, learns from HER-relabelled sparse rewards, and its
+    actor is guided by a critic of the intrinsic reward ``2 sigma(V̄(s', g_sub) - V̄(s, g_sub)) - 1``.
+    Without a dataset, V and pi_h learn from the agent's own finished episodes.
+
+    :param policy: The policy model to use ("MultiInputPolicy")
+    :param env: A goal env (Dict observations with ``observation``, ``achieved_goal``, ``desired_goal``)
+    :param learning_rate: Learning rate of the SAC actor, critics, guidance critic and entropy coefficient
+    :param buffer_size: Size of the online replay buffer
+    :param learning_starts: Number of uniform random steps before the low-level policy acts and learns
+    :param batch_size: Minibatch size of each low-level gradient step
+    :param tau: Polyak coefficient of the SAC target critics
+    :param gamma: Discount factor (also used by V)
+    :param train_freq: Update the model every ``train_freq`` steps (int or tuple (frequency, unit))
+    :param gradient_steps: Gradient steps after each rollout (-1: as many as env steps)
+    :param action_noise: Optional action noise
+    :param replay_buffer_class: Replay buffer class; must be (a subclass of) :class:`DiffSubgoalHerReplayBuffer`
+    :param replay_buffer_kwargs: Keyword arguments of the buffer; they override DiffSubgoal's defaults
+        (4 HER goals per transition, exponential future offsets of scale ``subgoal_steps``, 0/-1 rewards)
+    :param optimize_memory_usage: Not supported by HER buffers
+    :param ent_coef: SAC entropy coefficient ("auto" to learn it)
+    :param target_update_interval: Critic target update interval, in gradient steps
+    :param target_entropy: Target entropy when learning ``ent_coef``
+    :param use_sde: Whether to use generalized State Dependent Exploration
+    :param sde_sample_freq: gSDE noise resampling frequency
+    :param use_sde_at_warmup: Use gSDE instead of uniform sampling during the warm up phase
+    :param stats_window_size: Window size of the rollout logging
+    :param tensorboard_log: The log location for tensorboard (if None, no logging)
+    :param policy_kwargs: Additional arguments to be passed to the policy on creation
+    :param verbose: Verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run
+    :param offline_dataset: Observation-only data: a path accepted by ``load_dataset`` or an ``ObservationDataset``;
+        None to learn V and the subgoal policy from online episodes only
+    :param subgoal_steps: Subgoal horizon k: subgoals are the states ~k steps ahead (paper: 25, 50 for
+        AntMaze-Ultra, 15 for Fetch and Sawyer); also the scale of the HER offsets
+    :param subgoal_interval: Env steps between two subgoal proposals (the reference re-plans every step: 1);
+        subgoals are also refreshed at episode starts
+    :param pretrain_steps: Offline gradient steps of V and of the subgoal policy, run once at the first ``learn``
+    :param pretrain_batch_size: Batch size of the offline models (paper: 1024)
+    :param value_net_arch: Hidden widths of each value head (paper: 512, 512, 512)
+    :param subgoal_net_arch: Hidden widths of the diffusion noise predictor (paper: 256, 256)
+    :param subgoal_learning_rate: Adam learning rate of V and of the subgoal policy (paper: 3e-4)
+    :param expectile: IQL expectile of V (paper: 0.7)
+    :param awr_temperature: Temperature beta of the advantage weights (paper: 1.0)
+    :param subgoal_loss_weight: Weight of the advantage-weighted sample error in the high-level loss
+    :param n_diffusion_steps: Diffusion steps N (paper: 5)
+    :param n_subgoal_samples: Samples averaged into one subgoal when acting (paper: 32)
+    :param guidance_coef_start: Initial weight c of the guidance critic in the actor loss
+    :param guidance_coef_end: Final weight c of the guidance critic
+    :param guidance_decay_steps: Gradient steps over which c decays linearly (reference: 70k)
+    :param rnd_coef: Weight of the RND exploration bonus added to the low-level rewards (0 disables it)
+    :param rnd_kwargs: Keyword arguments of :class:`~sb3_diffsubgoal.common.rnd.RND`
+    :param online_subgoal_training: Keep training V and the subgoal policy online on the trajectory store (the
+        finished online episodes are added to it). None: only when there is no offline dataset
+    :param goal_threshold: Distance at which a goal counts as reached; None uses the env's ``compute_reward``
+    :param subgoal_seed: Seed of the subgoal noise used by deterministic predictions
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MultiInputPolicy": MultiInputPolicy}
+    policy: DiffSubgoalPolicy
+    replay_buffer: DiffSubgoalHerReplayBuffer  # type: ignore[assignment]
+
+    # Online subgoal training (no dataset) uses the env goal as "subgoal" until this many updates were made
+    min_online_subgoal_updates: ClassVar[int] = 1000
+    # Online subgoal training refits the input statistics of V and pi_h every this many updates
+    normalizer_refit_interval: ClassVar[int] = 5000
+
+    def __init__(
+        self,
+        policy: str | type[DiffSubgoalPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 1000,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        ent_coef: str | float = "auto",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        offline_dataset: str | os.PathLike | ObservationDataset | None = None,
+        subgoal_steps: int = 25,
+        subgoal_interval: int = 1,
+        pretrain_steps: int = 20_000,
+        pretrain_batch_size: int = 1024,
+        value_net_arch: Sequence[int] = (512, 512, 512),
+        subgoal_net_arch: Sequence[int] = (256, 256),
+        subgoal_learning_rate: float = 3e-4,
+        expectile: float = 0.7,
+        awr_temperature: float = 1.0,
+        subgoal_loss_weight: float = 1.0,
+        n_diffusion_steps: int = 5,
+        n_subgoal_samples: int = 32,
+        guidance_coef_start: float = 1.0,
+        guidance_coef_end: float = 0.3,
+        guidance_decay_steps: int = 70_000,
+        rnd_coef: float = 0.0,
+        rnd_kwargs: dict[str, Any] | None = None,
+        online_subgoal_training: bool | None = None,
+        goal_threshold: float | None = None,
+        subgoal_seed: int = 0,
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.offline_dataset = offline_dataset
+        self.subgoal_steps = subgoal_steps
+        self.subgoal_interval = subgoal_interval
+        self.pretrain_steps = pretrain_steps
+        self.pretrain_batch_size = pretrain_batch_size
+        self.value_net_arch = tuple(value_net_arch)
+        self.subgoal_net_arch = tuple(subgoal_net_arch)
+        self.subgoal_learning_rate = subgoal_learning_rate
+        self.expectile = expectile
+        self.awr_temperature = awr_temperature
+        self.subgoal_loss_weight = subgoal_loss_weight
+        self.n_diffusion_steps = n_diffusion_steps
+        self.n_subgoal_samples = n_subgoal_samples
+        self.guidance_coef_start = guidance_coef_start
+        self.guidance_coef_end = guidance_coef_end
+        self.guidance_decay_steps = guidance_decay_steps
+        self.rnd_coef = rnd_coef
+        self.rnd_kwargs = rnd_kwargs or {}
+        self.online_subgoal_training = offline_dataset is None if online_subgoal_training is None else online_subgoal_training
+        self.goal_threshold = goal_threshold
+        self.subgoal_seed = subgoal_seed
+        # Saved training state
+        self._pretrained = False
+        self._n_subgoal_updates = 0
+        # Transient rollout state (not saved)
+        self._rollout_state: SubgoalState | None = None
+
+        if _init_setup_model:
+            self._check_arguments()
+            self._setup_model()
+
+    # ------------------------------------------------------------------ set-up
+    def _check_arguments(self) -> None:
+        """Reject bad hyperparameters and unusable inputs before anything is built or trained."""
+        positive_ints = {
+            "subgoal_steps": self.subgoal_steps,
+            "subgoal_interval": self.subgoal_interval,
+            "pretrain_batch_size": self.pretrain_batch_size,
+            "n_diffusion_steps": self.n_diffusion_steps,
+            "n_subgoal_samples": self.n_subgoal_samples,
+        }
+        for name, value in positive_ints.items():
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        non_negative = {
+            "pretrain_steps": self.pretrain_steps,
+            "guidance_decay_steps": self.guidance_decay_steps,
+            "guidance_coef_start": self.guidance_coef_start,
+            "guidance_coef_end": self.guidance_coef_end,
+            "rnd_coef": self.rnd_coef,
+            "subgoal_loss_weight": self.subgoal_loss_weight,
+            "awr_temperature": self.awr_temperature,
+        }
+        for name, value in non_negative.items():
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not 0.0 < self.expectile < 1.0:
+            raise ValueError(f"expectile must be in (0, 1), got {self.expectile!r}")
+        if not self.subgoal_learning_rate > 0:
+            raise ValueError(f"subgoal_learning_rate must be > 0, got {self.subgoal_learning_rate!r}")
+        if self.goal_threshold is not None and not self.goal_threshold > 0:
+            raise ValueError(f"goal_threshold must be > 0 or None, got {self.goal_threshold!r}")
+        space = self.observation_space
+        if not isinstance(space, spaces.Dict) or not {"observation", "achieved_goal", "desired_goal"} <= set(space.spaces):
+            raise ValueError(
+                "DiffSubgoal needs a goal env: Dict observations with keys 'observation', 'achieved_goal' and "
+                f"'desired_goal', got {space}"
+            )
+        if space["achieved_goal"].shape != space["desired_goal"].shape:
+            raise ValueError(
+                f"achieved_goal {space['achieved_goal'].shape} and desired_goal {space['desired_goal'].shape} "
+                "must have the same shape"
+            )
+        if self.replay_buffer_class is None:
+            self.replay_buffer_class = DiffSubgoalHerReplayBuffer
+        if not issubclass(self.replay_buffer_class, DiffSubgoalHerReplayBuffer):
+            raise ValueError(
+                f"DiffSubgoal needs replay_buffer_class=DiffSubgoalHerReplayBuffer (or a subclass), "
+                f"got {self.replay_buffer_class.__name__}"
+            )
+        self.replay_buffer_kwargs = {
+            "n_sampled_goal": 4,
+            "goal_selection_strategy": "future",
+            "future_offset_scale": float(self.subgoal_steps),
+            "relabel_reward": "goal_reached",
+            "goal_threshold": self.goal_threshold,
+            "store_online_trajectories": self.online_subgoal_training,
+            **self.replay_buffer_kwargs,
+        }
+        if isinstance(self.offline_dataset, ObservationDataset):
+            self.offline_dataset.check_compatible(space)
+        elif self.offline_dataset is not None:
+            self.offline_dataset = os.fspath(self.offline_dataset)
+            if not os.path.exists(self.offline_dataset):
+                raise FileNotFoundError(f"offline_dataset: no such file or directory: {self.offline_dataset!r}")
+
+    @staticmethod
+    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        vec_env = SAC._wrap_env(env, verbose, monitor_wrapper)
+        if not is_vecenv_wrapped(vec_env, VecSuccessInfoWrapper):
+            vec_env = VecSuccessInfoWrapper(vec_env)
+        return vec_env
+
+    def _setup_model(self) -> None:
+        # A model loaded without env (predict only) gets its replay buffer when an env is set and learn() starts.
+        defer_buffer = self.env is None and self.replay_buffer is None
+        if defer_buffer:
+            self.replay_buffer = ReplayBuffer.__new__(ReplayBuffer)  # placeholder: the base class builds none
+        super()._setup_model()
+        if defer_buffer:
+            self.replay_buffer = None  # type: ignore[assignment]
+
+        space = self.observation_space
+        assert isinstance(space, spaces.Dict)
+        observation_dim = int(np.prod(space["observation"].shape))
+        goal_dim = int(np.prod(space["achieved_goal"].shape))
+        action_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+
+        self.value_net = GoalValueNetwork(observation_dim, goal_dim, self.value_net_arch).to(self.device)
+        self.value_net_target = GoalValueNetwork(observation_dim, goal_dim, self.value_net_arch).to(self.device)
+        self.value_net_target.load_state_dict(self.value_net.state_dict())
+        self.value_net_target.requires_grad_(False)
+        self.value_optimizer = th.optim.Adam(self.value_net.parameters(), lr=self.subgoal_learning_rate)
+        self.subgoal_policy = DiffusionSubgoalPolicy(
+            observation_dim, goal_dim, self.subgoal_net_arch, n_diffusion_steps=self.n_diffusion_steps
+        ).to(self.device)
+        self.subgoal_optimizer = th.optim.Adam(self.subgoal_policy.parameters(), lr=self.subgoal_learning_rate)
+        self.rnd = RND(observation_dim + action_dim, **self.rnd_kwargs).to(self.device)
+        self._subgoal_trainer = SubgoalTrainer(
+            self.value_net,
+            self.value_net_target,
+            self.value_optimizer,
+            self.subgoal_policy,
+            self.subgoal_optimizer,
+            gamma=self.gamma,
+            expectile=self.expectile,
+            tau=self.tau,
+            subgoal_steps=self.subgoal_steps,
+            awr_temperature=self.awr_temperature,
+            subgoal_loss_weight=self.subgoal_loss_weight,
+            device=self.device,
+        )
+
+    def _create_aliases(self) -> None:
+        super()._create_aliases()
+        self.guidance_critic = self.policy.guidance_critic
+
+    def _make_replay_buffer(self) -> None:
+        assert self.env is not None, "DiffSubgoal needs an env to train: pass env= to load() or call set_env()"
+        assert self.replay_buffer_class is not None
+        self.replay_buffer = self.replay_buffer_class(  # type: ignore[assignment]
+            self.buffer_size,
+            self.observation_space,
+            self.action_space,
+            env=self.env,
+            device=self.device,
+            n_envs=self.n_envs,
+            optimize_memory_usage=self.optimize_memory_usage,
+            **self.replay_buffer_kwargs,
+        )
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        if self._vec_normalize_env is not None:
+            raise ValueError(
+                "DiffSubgoal does not support VecNormalize: subgoals from raw offline data cannot be put in normalised "
+                "goal slots. V and the subgoal policy keep their own input statistics; remove VecNormalize."
+            )
+        if self.replay_buffer is None:
+            self._make_replay_buffer()
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        self._rollout_state = None
+        if not self._pretrained or self.online_subgoal_training:
+            self._load_offline_dataset()
+        if not self._pretrained and self.pretrain_steps > 0 and self.replay_buffer.trajectories.n_states > 0:
+            self.pretrain(progress_bar=progress_bar)
+        return result
+
+    def _load_offline_dataset(self) -> None:
+        """Validate the offline dataset against the env and move it into the buffer's trajectory store (once)."""
+        store = self.replay_buffer.trajectories
+        if self.offline_dataset is None or store.n_trajectories > store.n_online_trajectories:
+            return
+        if isinstance(self.offline_dataset, ObservationDataset):
+            dataset = self.offline_dataset
+            dataset.check_compatible(self.observation_space)
+        else:
+            dataset = load_dataset(self.offline_dataset, env=self.observation_space)
+        self.replay_buffer.add_trajectories(dataset)
+        if self.verbose >= 1:
+            print(f"Offline dataset: {dataset.n_episodes} trajectories, {dataset.n_states} states")
+
+    def pretrain(self, progress_bar: bool = False) -> dict[str, float]:
+        """
+        Offline phase: ``pretrain_steps`` gradient steps of V and of the subgoal policy on the trajectory store,
+        logged under ``pretrain/``. ``learn`` calls it once; the flag is saved with the model.
+
+        :param progress_bar: Show a progress bar
+        :return: The metrics of the last logging interval
+        """
+        metrics = self._subgoal_trainer.pretrain(
+            self.replay_buffer, self.pretrain_steps, self.pretrain_batch_size, self.logger, progress_bar
+        )
+        self._pretrained = True
+        return metrics
+
+    # ------------------------------------------------------------------ acting
+    def _subgoals_ready(self) -> bool:
+        return self._pretrained or self._n_subgoal_updates >= self.min_online_subgoal_updates
+
+    def _propose_subgoals(self, observation: np.ndarray, desired_goal: np.ndarray, deterministic: bool) -> np.ndarray:
+        if not self._subgoals_ready():
+            return desired_goal.astype(np.float32)
+        generator = None
+        if deterministic:
+            generator = th.Generator(device=self.device).manual_seed(self.subgoal_seed)
+        subgoals = self.subgoal_policy.predict_subgoal(
+            th.as_tensor(observation.reshape(len(observation), -1), dtype=th.float32, device=self.device),
+            th.as_tensor(desired_goal.reshape(len(desired_goal), -1), dtype=th.float32, device=self.device),
+            n_samples=self.n_subgoal_samples,
+            generator=generator,
+        )
+        return subgoals.cpu().numpy().reshape(desired_goal.shape)
+
+    def _advance_subgoals(
+        self,
+        observation: dict[str, np.ndarray],
+        state: SubgoalState | None,
+        episode_start: np.ndarray | None,
+        deterministic: bool,
+    ) -> SubgoalState:
+        """Propose new subgoals where an episode starts or the current one is ``subgoal_interval`` steps old."""
+        n_envs = len(observation["desired_goal"])
+        if state is None:
+            subgoals = np.zeros_like(observation["desired_goal"], dtype=np.float32)
+            age = np.full(n_envs, self.subgoal_interval, dtype=np.int64)
+        else:
+            subgoals, age = np.array(state[0], dtype=np.float32), np.asarray(state[1], dtype=np.int64)
+        refresh = age >= self.subgoal_interval
+        if episode_start is not None:
+            refresh |= np.asarray(episode_start, dtype=bool)
+        if refresh.any():
+            subgoals[refresh] = self._propose_subgoals(
+                observation["observation"][refresh], observation["desired_goal"][refresh], deterministic
+            )
+        return subgoals, np.where(refresh, 1, age + 1)
+
+    @staticmethod
+    def _with_subgoals(observation: dict[str, np.ndarray], subgoals: np.ndarray) -> dict[str, np.ndarray]:
+        return {**observation, "desired_goal": subgoals.astype(observation["desired_goal"].dtype)}
+
+    def _as_batch(self, observation: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], bool]:
+        if not isinstance(observation, dict) or "desired_goal" not in observation:
+            raise ValueError(f"DiffSubgoal.predict expects a goal observation dict, got {type(observation).__name__}")
+        unbatched = np.ndim(observation["desired_goal"]) == len(self.observation_space["desired_goal"].shape)
+        batch = {key: np.asarray(value)[None] if unbatched else np.asarray(value) for key, value in observation.items()}
+        return batch, not unbatched
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: dict[str, np.ndarray],
+        state: SubgoalState | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, SubgoalState]:
+        """
+        Low-level action for the current subgoal; the subgoals travel in ``state`` (pass it back at each step,
+        with ``episode_start``, as ``evaluate_policy`` and EvalCallback do).
+
+        :param observation: Goal observation dict (batched over envs, or a single one)
+        :param state: Subgoal state returned by the previous call (None: propose new subgoals)
+        :param episode_start: Which envs start an episode (their subgoal is refreshed)
+        :param deterministic: Deterministic actions and reproducible subgoals (fixed noise seed)
+        :return: Actions and the new subgoal state ``(subgoals, steps since proposal)``
+        """
+        batch, batched = self._as_batch(observation)
+        state = self._advance_subgoals(batch, state, episode_start, deterministic)
+        actions, _ = self.policy.predict(self._with_subgoals(batch, state[0]), deterministic=deterministic)
+        return (actions if batched else actions[0]), state
+
+    def predict_subgoal(self, observation: dict[str, np.ndarray], deterministic: bool = True) -> np.ndarray:
+        """
+        The subgoal the high-level policy proposes for a goal observation (in goal space), for plots and debugging.
+        Before the subgoal models are trained it is the desired goal itself.
+
+        :param observation: Goal observation dict (batched or single)
+        :param deterministic: Use the fixed subgoal noise seed
+        :return: Subgoals, shaped like ``observation["desired_goal"]``
+        """
+        batch, batched = self._as_batch(observation)
+        subgoals = self._propose_subgoals(batch["observation"], batch["desired_goal"], deterministic)
+        return subgoals if batched else subgoals[0]
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        assert self._last_obs is not None and isinstance(self._last_obs, dict)
+        self._rollout_state = self._advance_subgoals(
+            self._last_obs, self._rollout_state, self._last_episode_starts, deterministic=False
+        )
+        if self.num_timesteps < learning_starts:
+            return super()._sample_action(learning_starts, action_noise, n_envs)  # uniform warm-up
+        actions, _ = self.policy.predict(self._with_subgoals(self._last_obs, self._rollout_state[0]))
+        scaled_actions = self.policy.scale_action(actions)
+        if action_noise is not None:
+            scaled_actions = np.clip(scaled_actions + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled_actions), scaled_actions
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: dict[str, np.ndarray],  # type: ignore[override]
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        # The buffer stores what the low-level policy saw: the env observation with the subgoal as desired goal.
+        assert self._rollout_state is not None and isinstance(self._last_obs, dict)
+        subgoals = self._rollout_state[0]
+        env_new_obs = new_obs
+        self._last_obs = self._with_subgoals(self._last_obs, subgoals)
+        relabelled_infos = [
+            {**info, "terminal_observation": self._with_subgoals(info["terminal_observation"], subgoals[i])}
+            if info.get("terminal_observation") is not None
+            else info
+            for i, info in enumerate(infos)
+        ]
+        super()._store_transition(
+            replay_buffer, buffer_action, self._with_subgoals(new_obs, subgoals), reward, dones, relabelled_infos
+        )
+        self._last_obs = env_new_obs
+        self._last_episode_starts = np.asarray(dones, dtype=bool)
+
+    # ------------------------------------------------------------------ training
+    def guidance_coef(self) -> float:
+        """Current weight c of the guidance critic (linear decay over ``guidance_decay_steps`` updates)."""
+        return linear_schedule_value(
+            self.guidance_coef_start, self.guidance_coef_end, self.guidance_decay_steps, self._n_updates
+        )
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        if not (self.replay_buffer.ep_length > 0).any():
+            return  # HER samples only from finished episodes
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer, self.guidance_critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers.append(self.ent_coef_optimizer)
+        self._update_learning_rate(optimizers)
+
+        metrics: dict[str, list[float]] = {}
+        for _ in range(gradient_steps):
+            step_metrics = self._train_low_level(batch_size)
+            if self.online_subgoal_training and self.replay_buffer.trajectories.n_states > 0:
+                step_metrics.update(self._train_subgoal_models(batch_size))
+            for key, value in step_metrics.items():
+                metrics.setdefault(key, []).append(value)
+        self._n_updates += gradient_steps
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, values in metrics.items():
+            self.logger.record(f"train/{key}", float(np.mean(values)))
+
+    def _train_subgoal_models(self, batch_size: int) -> dict[str, float]:
+        if self._n_subgoal_updates % self.normalizer_refit_interval == 0:
+            self._subgoal_trainer.fit_normalizers(self.replay_buffer.trajectories)
+        self._n_subgoal_updates += 1
+        return self._subgoal_trainer.train_step(self.replay_buffer, batch_size)
+
+    def _entropy_coef(self, log_prob: th.Tensor) -> tuple[th.Tensor, dict[str, float]]:
+        """Current SAC entropy coefficient, after one step on its loss when it is learned."""
+        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
+            return self.ent_coef_tensor, {"ent_coef": self.ent_coef_tensor.item()}
+        ent_coef = th.exp(self.log_ent_coef.detach())
+        assert isinstance(self.target_entropy, float)
+        ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+        self.ent_coef_optimizer.zero_grad()
+        ent_coef_loss.backward()
+        self.ent_coef_optimizer.step()
+        return ent_coef, {"ent_coef": ent_coef.item(), "ent_coef_loss": ent_coef_loss.item()}
+
+    def _train_low_level(self, batch_size: int) -> dict[str, float]:
+        """One SAC step on a HER batch, with the guidance critic and the optional RND bonus."""
+        data = self.replay_buffer.sample(batch_size)
+        observations, next_observations = data.observations, data.next_observations
+        rewards = data.rewards
+        metrics: dict[str, float] = {}
+        if self.rnd_coef > 0:
+            rnd_input = th.cat([next_observations["observation"].flatten(1).float(), data.actions], dim=1)
+            bonus = self.rnd.bonus(rnd_input).reshape(-1, 1)
+            rewards = rewards + self.rnd_coef * bonus
+            metrics.update(rnd_loss=self.rnd.update(rnd_input), rnd_bonus=bonus.mean().item())
+
+        if self.use_sde:
+            self.actor.reset_noise()
+        actions_pi, log_prob = self.actor.action_log_prob(observations)
+        log_prob = log_prob.reshape(-1)
+        ent_coef, ent_metrics = self._entropy_coef(log_prob)
+        metrics.update(ent_metrics)
+
+        with th.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(next_observations)
+            next_q_values = th.cat(self.critic_target(next_observations, next_actions), dim=1)
+            next_q_values = th.min(next_q_values, dim=1, keepdim=True)[0] - ent_coef * next_log_prob.reshape(-1, 1)
+            target_q_values = rewards + (1 - data.dones) * self.gamma * next_q_values
+        current_q_values = self.critic(observations, data.actions)
+        critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+        assert isinstance(critic_loss, th.Tensor)
+        self.critic.optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic.optimizer.step()
+        metrics["critic_loss"] = critic_loss.item()
+
+        guidance_coef = 0.0
+        guidance_value = th.zeros_like(log_prob)
+        if self._subgoals_ready():
+            goals = observations["desired_goal"].flatten(1).float()
+            with th.no_grad():
+                reward_i = intrinsic_reward(
+                    self.value_net.value(observations["observation"].flatten(1).float(), goals),
+                    self.value_net.value(next_observations["observation"].flatten(1).float(), goals),
+                )
+            guidance_loss = guidance_critic_loss(self.guidance_critic(observations, data.actions)[0].reshape(-1), reward_i)
+            self.guidance_critic.optimizer.zero_grad()
+            guidance_loss.backward()
+            self.guidance_critic.optimizer.step()
+            guidance_coef = self.guidance_coef()
+            guidance_value = self.guidance_critic(observations, actions_pi)[0].reshape(-1)
+            metrics.update(guidance_loss=guidance_loss.item(), intrinsic_reward=reward_i.mean().item())
+        metrics["guidance_coef"] = guidance_coef
+
+        q_values_pi = th.cat(self.critic(observations, actions_pi), dim=1)
+        min_q_pi = th.min(q_values_pi, dim=1)[0]
+        actor_loss = guided_actor_loss(log_prob, min_q_pi, guidance_value, ent_coef, guidance_coef)
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+        metrics["actor_loss"] = actor_loss.item()
+
+        if (self._n_updates + 1) % self.target_update_interval == 0:
+            polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+        return metrics
+
+    # ------------------------------------------------------------------ SB3 plumbing
+    def learn(
+        self: SelfDiffSubgoal,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "DiffSubgoal",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfDiffSubgoal:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        excluded = [*super()._excluded_save_params(), "guidance_critic", "_subgoal_trainer", "_rollout_state"]
+        if not isinstance(self.offline_dataset, str | None):
+            excluded.append("offline_dataset")  # an in-memory dataset is not copied into the model zip
+        return excluded
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        state_dicts += [
+            "guidance_critic.optimizer",
+            "value_net",
+            "value_net_target",
+            "value_optimizer",
+            "subgoal_policy",
+            "subgoal_optimizer",
+            "rnd",
+            "rnd.optimizer",
+        ]
+        return state_dicts, variables

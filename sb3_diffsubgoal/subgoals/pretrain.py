@@ -1,0 +1,175 @@
+"""Training of the offline models (V and pi_h) from observation-only trajectories: pretraining and fine-tuning."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.utils import polyak_update
+from tqdm.auto import tqdm
+
+from sb3_diffsubgoal.common.trajectories import TrajectoryStore
+from sb3_diffsubgoal.subgoals.diffusion import (
+    DiffusionSubgoalPolicy,
+    advantage_weighted_subgoal_loss,
+    denoising_loss,
+)
+from sb3_diffsubgoal.subgoals.value import GoalValueNetwork, goal_value_loss
+
+
+class TrajectoryBatchSource(Protocol):
+    """What the trainer needs from a replay buffer (``DiffSubgoalHerReplayBuffer`` provides it)."""
+
+    trajectories: TrajectoryStore
+
+    def sample_value_batch(self, batch_size: int, gamma: float) -> dict[str, np.ndarray]: ...
+
+    def sample_subgoal_batch(self, batch_size: int, subgoal_steps: int) -> dict[str, np.ndarray]: ...
+
+
+class SubgoalTrainer:
+    """
+    Gradient steps of the state-goal value function (goal-conditioned IQL) and of the diffusion subgoal policy
+    (denoising + advantage-weighted sample error). It holds references to modules owned by the algorithm, so
+    it is not saved itself.
+
+    :param value_net: V(s, g)
+    :param value_net_target: Polyak target of ``value_net``
+    :param value_optimizer: Optimizer of ``value_net``
+    :param subgoal_policy: pi_h(g_sub | s, g)
+    :param subgoal_optimizer: Optimizer of ``subgoal_policy``
+    :param gamma: Discount factor
+    :param expectile: IQL expectile tau (paper: 0.7)
+    :param tau: Polyak rate of the value target (paper: 0.005)
+    :param subgoal_steps: Subgoal horizon k
+    :param awr_temperature: AWR temperature beta (paper: 1.0)
+    :param subgoal_loss_weight: Weight alpha_w of the advantage-weighted term
+    :param device: Torch device
+    """
+
+    def __init__(
+        self,
+        value_net: GoalValueNetwork,
+        value_net_target: GoalValueNetwork,
+        value_optimizer: th.optim.Optimizer,
+        subgoal_policy: DiffusionSubgoalPolicy,
+        subgoal_optimizer: th.optim.Optimizer,
+        *,
+        gamma: float,
+        expectile: float,
+        tau: float,
+        subgoal_steps: int,
+        awr_temperature: float,
+        subgoal_loss_weight: float,
+        device: th.device,
+    ) -> None:
+        self.value_net = value_net
+        self.value_net_target = value_net_target
+        self.value_optimizer = value_optimizer
+        self.subgoal_policy = subgoal_policy
+        self.subgoal_optimizer = subgoal_optimizer
+        self.gamma = gamma
+        self.expectile = expectile
+        self.tau = tau
+        self.subgoal_steps = subgoal_steps
+        self.awr_temperature = awr_temperature
+        self.subgoal_loss_weight = subgoal_loss_weight
+        self.device = device
+
+    def _to_torch(self, batch: dict[str, np.ndarray]) -> dict[str, th.Tensor]:
+        return {key: th.as_tensor(value, dtype=th.float32, device=self.device) for key, value in batch.items()}
+
+    def fit_normalizers(self, store: TrajectoryStore) -> None:
+        """Set the input statistics and goal bounds of both models from the stored trajectories."""
+        for module in (self.value_net, self.value_net_target, self.subgoal_policy):
+            module.observation_normalizer.fit(store.observations)
+            module.goal_normalizer.fit(store.achieved_goals)
+
+    def train_value(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+        """One expectile-regression step on V, then a Polyak update of its target."""
+        data = self._to_torch(batch)
+        with th.no_grad():
+            target_values = self.value_net_target(data["observation"], data["goal"])
+            target_next_values = self.value_net_target(data["next_observation"], data["goal"])
+        values = self.value_net(data["observation"], data["goal"])
+        loss = goal_value_loss(
+            values, target_values, target_next_values, data["reward"], data["mask"], self.gamma, self.expectile
+        )
+        self.value_optimizer.zero_grad()
+        loss.backward()
+        self.value_optimizer.step()
+        polyak_update(self.value_net.parameters(), self.value_net_target.parameters(), self.tau)
+        return {"value_loss": loss.item(), "value_mean": ((values[0] + values[1]) / 2).mean().item()}
+
+    def train_subgoal(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+        """One step of the high-level loss: L_denoise + alpha_w * advantage-weighted sample error."""
+        data = self._to_torch(batch)
+        policy = self.subgoal_policy
+        with th.no_grad():
+            advantage = self.value_net.value(data["subgoal_observation"], data["goal"]) - self.value_net.value(
+                data["observation"], data["goal"]
+            )
+        target = policy.goal_normalizer(data["subgoal"])
+        condition = policy.condition(data["observation"], data["goal"])
+        step = th.randint(0, policy.n_diffusion_steps, (len(target),), device=self.device)
+        noise = th.randn_like(target)
+        predicted_noise = policy.predict_noise(policy.add_noise(target, step, noise), step, condition)
+        loss_denoise = denoising_loss(predicted_noise, noise)
+        loss_weighted = advantage_weighted_subgoal_loss(
+            policy.sample_normalized(condition), target, advantage, self.awr_temperature
+        )
+        loss = loss_denoise + self.subgoal_loss_weight * loss_weighted
+        self.subgoal_optimizer.zero_grad()
+        loss.backward()
+        self.subgoal_optimizer.step()
+        return {
+            "subgoal_loss": loss.item(),
+            "denoising_loss": loss_denoise.item(),
+            "weighted_subgoal_loss": loss_weighted.item(),
+            "subgoal_advantage": advantage.mean().item(),
+        }
+
+    def train_step(self, source: TrajectoryBatchSource, batch_size: int) -> dict[str, float]:
+        """One step of each model on fresh batches from ``source``."""
+        metrics = self.train_value(source.sample_value_batch(batch_size, self.gamma))
+        metrics.update(self.train_subgoal(source.sample_subgoal_batch(batch_size, self.subgoal_steps)))
+        return metrics
+
+    def pretrain(
+        self,
+        source: TrajectoryBatchSource,
+        n_steps: int,
+        batch_size: int,
+        logger: Logger | None = None,
+        progress_bar: bool = False,
+        log_interval: int = 1000,
+    ) -> dict[str, float]:
+        """
+        Offline pretraining loop: ``n_steps`` steps of both models, logged as ``pretrain/<metric>``
+        (averaged over each ``log_interval``) with ``pretrain/steps`` as the x axis.
+
+        :param source: Replay buffer with the trajectories
+        :param n_steps: Number of gradient steps of each model
+        :param batch_size: Batch size
+        :param logger: SB3 logger (None: no logging)
+        :param progress_bar: Show a tqdm progress bar
+        :param log_interval: Steps between two logger dumps
+        :return: Metrics averaged over the last interval
+        """
+        self.fit_normalizers(source.trajectories)
+        window: dict[str, list[float]] = {}
+        averages: dict[str, Any] = {}
+        for step in tqdm(range(1, n_steps + 1), desc="pretraining V and subgoal policy", disable=not progress_bar):
+            for key, value in self.train_step(source, batch_size).items():
+                window.setdefault(key, []).append(value)
+            if step % log_interval == 0 or step == n_steps:
+                averages = {key: float(np.mean(values)) for key, values in window.items()}
+                window = {}
+                if logger is not None:
+                    for key, value in averages.items():
+                        logger.record(f"pretrain/{key}", value)
+                    logger.record("pretrain/steps", step)
+                    logger.dump(step=step)
+        return averages

@@ -1,0 +1,208 @@
+"""
+Pictures of mazes, dataset coverage and subgoal chains.
+
+Figures are built with the object-oriented matplotlib API on an Agg canvas, so nothing touches pyplot's global state
+or opens a window.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import os
+from typing import Any
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+
+from sb3_diffsubgoal.datasets.format import ObservationDataset
+
+WALL_COLOR = "0.55"
+
+
+def _is_wall(cell: Any) -> bool:
+    """
+    Whether a maze map entry is a wall.
+
+    :param cell: An entry of ``maze_map`` (1 is a wall; 0, "r", "g", "c" are free).
+    :return: True for a wall.
+    """
+    return not isinstance(cell, str) and cell == 1
+
+
+def draw_maze(ax: Axes, maze_map: list[list], scaling: float = 1.0) -> None:
+    """
+    Draw the walls of a maze as grey squares in the gymnasium-robotics frame.
+
+    A cell ``(i, j)`` of an ``H x W`` map is centred at ``x = (j + 0.5) s - W s / 2``, ``y = H s / 2 - (i + 0.5) s``.
+
+    :param ax: Axes to draw on.
+    :param maze_map: Maze layout, a list of rows (1 = wall).
+    :param scaling: Cell size ``s`` (``maze_size_scaling``).
+    """
+    n_rows, n_cols = len(maze_map), len(maze_map[0])
+    for i, row in enumerate(maze_map):
+        for j, cell in enumerate(row):
+            if _is_wall(cell):
+                x = j * scaling - n_cols * scaling / 2
+                y = n_rows * scaling / 2 - (i + 1) * scaling
+                ax.add_patch(Rectangle((x, y), scaling, scaling, facecolor=WALL_COLOR, edgecolor="0.4", linewidth=0.5))
+    ax.set_xlim(-n_cols * scaling / 2, n_cols * scaling / 2)
+    ax.set_ylim(-n_rows * scaling / 2, n_rows * scaling / 2)
+    ax.set_aspect("equal")
+
+
+@functools.cache
+def _maze_layout(env_id: str) -> tuple[list[list], float]:
+    """
+    Read the maze layout and cell size of a gymnasium-robotics maze env (cached per env id).
+
+    :param env_id: A maze env id, e.g. ``"PointMaze_Medium-v3"``.
+    :return: ``(maze_map, maze_size_scaling)``.
+    """
+    import gymnasium as gym
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+    env = gym.make(env_id)
+    try:
+        maze = env.unwrapped.maze
+        return copy.deepcopy(maze.maze_map), float(maze.maze_size_scaling)
+    finally:
+        env.close()
+
+
+def maze_map_for(env_id: str) -> list[list]:
+    """
+    Maze layout of a gymnasium-robotics maze env.
+
+    :param env_id: A maze env id, e.g. ``"PointMaze_Medium-v3"``.
+    :return: A fresh copy of ``env.unwrapped.maze.maze_map`` (list of rows, 1 = wall).
+    """
+    return copy.deepcopy(_maze_layout(env_id)[0])
+
+
+def _new_figure(size: tuple[float, float]) -> tuple[Figure, Axes]:
+    """
+    Create a figure with one axes on an Agg canvas.
+
+    :param size: Figure size in inches.
+    :return: The figure and its axes.
+    """
+    figure = Figure(figsize=size)
+    FigureCanvasAgg(figure)
+    return figure, figure.add_subplot(1, 1, 1)
+
+
+def _figure_size(maze_map: list[list], base: float = 6.0) -> tuple[float, float]:
+    """
+    Figure size keeping the maze aspect ratio (plus room for a colour bar).
+
+    :param maze_map: Maze layout.
+    :param base: Size of the longer side in inches.
+    :return: ``(width, height)`` in inches.
+    """
+    n_rows, n_cols = len(maze_map), len(maze_map[0])
+    scale = base / max(n_rows, n_cols)
+    return n_cols * scale + 1.5, n_rows * scale + 0.8
+
+
+def _save(figure: Figure, path: str | os.PathLike) -> str:
+    """
+    Save a figure as PNG, creating the parent folder when needed.
+
+    :param figure: The figure.
+    :param path: Destination file.
+    :return: The path as a string.
+    """
+    path = os.fspath(path)
+    parent = os.path.dirname(path)
+    if parent:
+        os.makedirs(parent, exist_ok=True)
+    figure.savefig(path, dpi=120, bbox_inches="tight")
+    return path
+
+
+def plot_dataset_coverage(
+    dataset: ObservationDataset, env_id: str, path: str | os.PathLike, max_points: int = 50_000, seed: int = 0
+) -> str:
+    """
+    Scatter the achieved-goal xy of a dataset over the maze walls.
+
+    :param dataset: Dataset whose ``achieved_goal[:, :2]`` is an xy position.
+    :param env_id: Maze env id, used to draw the walls.
+    :param path: PNG file to write.
+    :param max_points: At most this many (randomly chosen) states are drawn.
+    :param seed: Seed of the subsampling.
+    :return: The path of the PNG.
+    """
+    maze_map, scaling = _maze_layout(env_id)
+    xy = dataset.achieved_goal[:, :2]
+    if len(xy) > max_points:
+        xy = xy[np.random.default_rng(seed).choice(len(xy), size=max_points, replace=False)]
+    figure, ax = _new_figure(_figure_size(maze_map))
+    draw_maze(ax, maze_map, scaling)
+    ax.scatter(xy[:, 0], xy[:, 1], s=1.0, alpha=0.15, color="tab:blue", linewidths=0, rasterized=True)
+    ax.set_title(
+        f"{env_id}: {dataset.n_episodes} episodes, {dataset.n_states} states\n(showing {len(xy)} achieved-goal points)",
+        fontsize=9,
+    )
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    return _save(figure, path)
+
+
+def plot_subgoal_chain(
+    env_id: str,
+    achieved_goals: np.ndarray,
+    subgoals: np.ndarray,
+    desired_goal: np.ndarray,
+    path: str | os.PathLike,
+    title: str = "",
+) -> str:
+    """
+    Draw an agent path and the subgoals proposed along it.
+
+    :param env_id: Maze env id, used to draw the walls.
+    :param achieved_goals: (T, 2) agent positions.
+    :param subgoals: (T, 2) subgoal proposed at each position.
+    :param desired_goal: (2,) final goal.
+    :param path: PNG file to write.
+    :param title: Figure title.
+    :return: The path of the PNG.
+    """
+    achieved_goals = np.asarray(achieved_goals, dtype=np.float64)[:, :2]
+    subgoals = np.asarray(subgoals, dtype=np.float64)[:, :2]
+    desired_goal = np.asarray(desired_goal, dtype=np.float64).reshape(-1)[:2]
+    if len(achieved_goals) != len(subgoals):
+        raise ValueError(f"achieved_goals has {len(achieved_goals)} rows but subgoals has {len(subgoals)}")
+    maze_map, scaling = _maze_layout(env_id)
+    figure, ax = _new_figure(_figure_size(maze_map))
+    draw_maze(ax, maze_map, scaling)
+    _draw_chain(figure, ax, achieved_goals, subgoals)
+    ax.plot(*achieved_goals[0], marker="o", markersize=9, color="tab:green", markeredgecolor="k", label="start", zorder=5)
+    ax.plot(*desired_goal, marker="*", markersize=16, color="gold", markeredgecolor="k", label="goal", zorder=5)
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    ax.set_title(title or env_id, fontsize=9)
+    return _save(figure, path)
+
+
+def _draw_chain(figure: Figure, ax: Axes, achieved_goals: np.ndarray, subgoals: np.ndarray) -> None:
+    """
+    Draw the agent path, the subgoals coloured by time and faint links from each subgoal to where it was proposed.
+
+    :param figure: Figure (for the colour bar).
+    :param ax: Axes to draw on.
+    :param achieved_goals: (T, 2) agent positions.
+    :param subgoals: (T, 2) subgoals.
+    """
+    times = np.arange(len(subgoals))
+    links = np.stack([achieved_goals, subgoals], axis=1)
+    ax.add_collection(LineCollection(links, colors="0.3", linewidths=0.5, alpha=0.25, zorder=2))
+    ax.plot(achieved_goals[:, 0], achieved_goals[:, 1], color="k", linewidth=1.2, label="agent path", zorder=3)
+    points = ax.scatter(subgoals[:, 0], subgoals[:, 1], c=times, cmap="viridis", s=14, label="subgoals", zorder=4)
+    figure.colorbar(points, ax=ax, fraction=0.046, pad=0.04, label="time step")
