@@ -51,7 +51,7 @@ def goal_value_loss(
     advantage = reward + gamma * mask * next_min - (target_values[0] + target_values[1]) / 2
     weight = expectile_weight(advantage, expectile)
     loss = th.zeros((), device=reward.device)
-    for value, target_next in zip(values, target_next_values):
+    for value, target_next in zip(values, target_next_values, strict=True):
         target = reward + gamma * mask * target_next
         loss = loss + (weight * (target - value) ** 2).mean()
     return loss

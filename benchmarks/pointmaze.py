@@ -1,0 +1,130 @@
+"""
+Train SB3 SAC+HER or DiffSubgoal on a PointMaze env and record the evaluation success rate along training.
+
+Both algorithms get the same env, networks, batch size, learning starts, seed and step budget. One run per call;
+``benchmarks/report.py`` gathers the JSON files into ``benchmark.md``.
+
+    python benchmarks/pointmaze.py --algo diffsubgoal --env PointMaze_UMaze-v3 --steps 30000 --seed 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC, HerReplayBuffer
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_diffsubgoal import DiffSubgoal
+from sb3_diffsubgoal.common.wrappers import make_goal_env
+from sb3_diffsubgoal.datasets import generate_dataset, load_dataset
+
+
+def build_model(args: argparse.Namespace, env):
+    common = dict(
+        learning_starts=args.learning_starts,
+        batch_size=args.batch_size,
+        policy_kwargs=dict(net_arch=[args.net_width] * args.net_depth),
+        seed=args.seed,
+        verbose=0,
+        device="cpu",
+    )
+    if args.algo == "sac_her":
+        return SAC(
+            "MultiInputPolicy",
+            env,
+            replay_buffer_class=HerReplayBuffer,
+            replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
+            **common,
+        )
+    dataset_path = os.path.join(args.out_dir, f"{args.env}_{args.dataset_steps}_seed{args.seed}.npz")
+    if not os.path.exists(dataset_path):
+        generate_dataset(args.env, n_steps=args.dataset_steps, seed=1000 + args.seed, progress_bar=False).save(dataset_path)
+    return DiffSubgoal(
+        "MultiInputPolicy",
+        env,
+        offline_dataset=load_dataset(dataset_path, env=env),
+        subgoal_steps=args.subgoal_steps,
+        pretrain_steps=args.pretrain_steps,
+        pretrain_batch_size=args.batch_size,
+        value_net_arch=[args.net_width] * args.net_depth,
+        subgoal_net_arch=[args.net_width] * args.net_depth,
+        rnd_coef=args.rnd_coef,
+        **common,
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", choices=["diffsubgoal", "sac_her"], required=True)
+    parser.add_argument("--env", default="PointMaze_UMaze-v3")
+    parser.add_argument("--steps", type=int, default=30_000)
+    parser.add_argument("--eval-freq", type=int, default=5_000)
+    parser.add_argument("--eval-episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--net-width", type=int, default=256)
+    parser.add_argument("--net-depth", type=int, default=2)
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--dataset-steps", type=int, default=200_000)
+    parser.add_argument("--pretrain-steps", type=int, default=10_000)
+    parser.add_argument("--subgoal-steps", type=int, default=25)
+    parser.add_argument("--rnd-coef", type=float, default=0.0)
+    parser.add_argument("--tag", default="", help="suffix of the result file name")
+    parser.add_argument("--out-dir", default="benchmarks/results")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    os.makedirs(args.out_dir, exist_ok=True)
+
+    env = make_goal_env(args.env, continuing_task=False)
+    eval_env = make_goal_env(args.env, continuing_task=False)
+    eval_env.reset(seed=10_000 + args.seed)
+    model = build_model(args, env)
+
+    curve: list[dict[str, float]] = []
+    start = time.perf_counter()
+    model.learn(0)  # DiffSubgoal: offline pretraining happens here; SAC: nothing
+    pretrain_seconds = time.perf_counter() - start
+    train_seconds = pretrain_seconds
+    done_steps = 0
+    while done_steps < args.steps:
+        chunk = min(args.eval_freq, args.steps - done_steps)
+        start = time.perf_counter()
+        model.learn(chunk, reset_num_timesteps=done_steps == 0)
+        elapsed = time.perf_counter() - start
+        train_seconds += elapsed
+        done_steps += chunk
+        successes: list[bool] = []
+        evaluate_policy(
+            model,
+            eval_env,
+            n_eval_episodes=args.eval_episodes,
+            deterministic=True,
+            callback=lambda local, _: successes.append(bool(local["info"].get("is_success")))
+            if local["done"]
+            else None,
+        )
+        curve.append({"steps": done_steps, "success_rate": float(np.mean(successes)), "train_seconds": train_seconds})
+        print(json.dumps({"algo": args.algo, "env": args.env, "seed": args.seed, **curve[-1]}), flush=True)
+
+    result = {
+        "algo": args.algo,
+        "env": args.env,
+        "seed": args.seed,
+        "args": vars(args),
+        "curve": curve,
+        "train_seconds": train_seconds,
+        "pretrain_seconds": pretrain_seconds,
+        "seconds_per_step_online": (train_seconds - pretrain_seconds) / args.steps,
+    }
+    name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}.json"
+    with open(os.path.join(args.out_dir, name), "w") as handle:
+        json.dump(result, handle, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,194 @@
+"""The ``sb3-diffsubgoal`` command: ``quickstart`` and ``dataset generate | inspect``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+QUICKSTART_DEFAULTS = {
+    "env": "PointMaze_UMaze-v3",
+    "steps": 20_000,
+    "dataset_steps": 200_000,
+    "pretrain_steps": 5_000,
+    "subgoal_steps": 25,
+    "net_width": 256,
+    "eval_episodes": 50,
+}
+
+
+def _set_threads() -> None:
+    import torch as th
+
+    if "OMP_NUM_THREADS" not in os.environ:
+        th.set_num_threads(1)  # 5-10x faster than the default on small CPUs
+
+
+def rollout_with_subgoals(model, env, seed: int) -> dict[str, np.ndarray | bool]:
+    """
+    Run one deterministic episode and record the agent's achieved goals and the subgoals it followed.
+
+    :param model: A trained DiffSubgoal model
+    :param env: A goal env (not vectorised)
+    :param seed: Reset seed
+    :return: ``achieved_goals (T, G)``, ``subgoals (T, G)``, ``desired_goal (G,)`` and ``success``
+    """
+    observation, _ = env.reset(seed=seed)
+    state, start = None, np.ones(1, dtype=bool)
+    achieved, subgoals, success = [observation["achieved_goal"]], [], False
+    desired_goal = observation["desired_goal"].copy()
+    done = False
+    while not done:
+        action, state = model.predict(observation, state=state, episode_start=start, deterministic=True)
+        subgoals.append(state[0][0].copy())
+        observation, _, terminated, truncated, info = env.step(action)
+        achieved.append(observation["achieved_goal"])
+        success = bool(info.get("is_success", info.get("success", False)))
+        done, start = terminated or truncated, np.zeros(1, dtype=bool)
+    return {
+        "achieved_goals": np.array(achieved[:-1]),
+        "subgoals": np.array(subgoals),
+        "desired_goal": desired_goal,
+        "success": success,
+    }
+
+
+def evaluate_success(model, env, n_episodes: int) -> float:
+    """Success rate of deterministic episodes, carrying the subgoal state as EvalCallback does."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    successes: list[bool] = []
+
+    def record(local_vars, _globals) -> None:
+        if local_vars["done"]:
+            successes.append(bool(local_vars["info"].get("is_success", False)))
+
+    evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True, callback=record)
+    return float(np.mean(successes))
+
+
+def quickstart(args: argparse.Namespace) -> float:
+    """Generate data, pretrain, train online, evaluate, save the model and a picture of the subgoal chain."""
+    _set_threads()
+    from sb3_diffsubgoal import DiffSubgoal
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets import generate_dataset
+    from sb3_diffsubgoal.viz import plot_subgoal_chain
+
+    os.makedirs(args.out_dir, exist_ok=True)
+    start = time.perf_counter()
+    dataset_path = os.path.join(args.out_dir, f"{args.env}_dataset.npz")
+    print(f"[1/4] Generating {args.dataset_steps} steps of non-expert, action-free {args.env} data")
+    dataset = generate_dataset(args.env, n_steps=args.dataset_steps, seed=args.seed, progress_bar=True)
+    dataset.save(dataset_path)
+
+    env = make_goal_env(args.env, continuing_task=False)
+    widths = [args.net_width, args.net_width]
+    model = DiffSubgoal(
+        "MultiInputPolicy",
+        env,
+        offline_dataset=dataset_path,
+        subgoal_steps=args.subgoal_steps,
+        pretrain_steps=args.pretrain_steps,
+        pretrain_batch_size=256,
+        value_net_arch=widths,
+        subgoal_net_arch=widths,
+        policy_kwargs=dict(net_arch=widths),
+        seed=args.seed,
+        verbose=0,
+    )
+    print(f"[2/4] Pretraining V(s, g) and the diffusion subgoal policy ({args.pretrain_steps} steps), then training "
+          f"online for {args.steps} env steps")
+    model.learn(args.steps, progress_bar=True)
+    model_path = os.path.join(args.out_dir, "diffsubgoal_model.zip")
+    model.save(model_path)
+
+    print(f"[3/4] Evaluating on {args.eval_episodes} episodes")
+    eval_env = make_goal_env(args.env, continuing_task=False)
+    eval_env.reset(seed=args.seed + 10_000)
+    success_rate = evaluate_success(model, eval_env, args.eval_episodes)
+
+    episode = rollout_with_subgoals(model, eval_env, seed=args.seed + 20_000)
+    picture = plot_subgoal_chain(
+        args.env,
+        episode["achieved_goals"],
+        episode["subgoals"],
+        episode["desired_goal"],
+        os.path.join(args.out_dir, "subgoal_chain.png"),
+        title=f"DiffSubgoal on {args.env} ({'success' if episode['success'] else 'failure'})",
+    )
+    print(f"[4/4] Saved the model to {model_path} and the subgoal chain to {picture} "
+          f"({time.perf_counter() - start:.0f} s in all)")
+    print(f"success rate over {args.eval_episodes} episodes: {success_rate:.2f}")
+    return success_rate
+
+
+def dataset_generate(args: argparse.Namespace) -> None:
+    from sb3_diffsubgoal.datasets import generate_dataset, summarize_dataset
+
+    dataset = generate_dataset(
+        args.env, n_steps=args.steps, seed=args.seed, noise=args.noise, keep_actions=args.keep_actions, progress_bar=True
+    )
+    path = dataset.save(args.output)
+    print(summarize_dataset(dataset))
+    print(f"saved to {path}")
+
+
+def dataset_inspect(args: argparse.Namespace) -> None:
+    from sb3_diffsubgoal.datasets import load_dataset, summarize_dataset
+    from sb3_diffsubgoal.viz import plot_dataset_coverage
+
+    dataset = load_dataset(args.path)
+    print(summarize_dataset(dataset))
+    env_id = args.env or dataset.metadata.get("env_id")
+    if args.plot:
+        if env_id is None:
+            raise SystemExit("dataset inspect --plot needs --env: the dataset metadata names no env_id")
+        print(f"coverage picture: {plot_dataset_coverage(dataset, env_id, args.plot)}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sb3-diffsubgoal", description="DiffSubgoal for Stable-Baselines3")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    quick = commands.add_parser("quickstart", help="data -> pretraining -> online training -> evaluation -> picture")
+    quick.add_argument("--env", default=QUICKSTART_DEFAULTS["env"])
+    quick.add_argument("--steps", type=int, default=QUICKSTART_DEFAULTS["steps"], help="online env steps")
+    quick.add_argument("--dataset-steps", type=int, default=QUICKSTART_DEFAULTS["dataset_steps"])
+    quick.add_argument("--pretrain-steps", type=int, default=QUICKSTART_DEFAULTS["pretrain_steps"])
+    quick.add_argument("--subgoal-steps", type=int, default=QUICKSTART_DEFAULTS["subgoal_steps"])
+    quick.add_argument("--net-width", type=int, default=QUICKSTART_DEFAULTS["net_width"])
+    quick.add_argument("--eval-episodes", type=int, default=QUICKSTART_DEFAULTS["eval_episodes"])
+    quick.add_argument("--seed", type=int, default=0)
+    quick.add_argument("--out-dir", default="diffsubgoal_quickstart")
+    quick.set_defaults(func=quickstart)
+
+    dataset = commands.add_parser("dataset", help="generate or inspect observation-only datasets")
+    dataset_commands = dataset.add_subparsers(dest="dataset_command", required=True)
+    generate = dataset_commands.add_parser("generate", help="make non-expert observation data for an env")
+    generate.add_argument("env", help="env id, e.g. PointMaze_Medium-v3")
+    generate.add_argument("--steps", type=int, default=200_000)
+    generate.add_argument("--seed", type=int, default=0)
+    generate.add_argument("--noise", type=float, default=None, help="controller noise (default: the generator's)")
+    generate.add_argument("--keep-actions", action="store_true", help="also store the actions")
+    generate.add_argument("--output", "-o", required=True, help="output .npz path")
+    generate.set_defaults(func=dataset_generate)
+    inspect = dataset_commands.add_parser("inspect", help="counts, dims, bounds; optional xy coverage picture")
+    inspect.add_argument("path")
+    inspect.add_argument("--plot", default=None, help="write an xy coverage PNG here (maze envs)")
+    inspect.add_argument("--env", default=None, help="env id for the picture (default: from the metadata)")
+    inspect.set_defaults(func=dataset_inspect)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
