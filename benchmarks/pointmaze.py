@@ -104,9 +104,7 @@ def main() -> None:
             eval_env,
             n_eval_episodes=args.eval_episodes,
             deterministic=True,
-            callback=lambda local, _: successes.append(bool(local["info"].get("is_success")))
-            if local["done"]
-            else None,
+            callback=lambda local, _: successes.append(bool(local["info"].get("is_success"))) if local["done"] else None,
         )
         curve.append({"steps": done_steps, "success_rate": float(np.mean(successes)), "train_seconds": train_seconds})
         print(json.dumps({"algo": args.algo, "env": args.env, "seed": args.seed, **curve[-1]}), flush=True)

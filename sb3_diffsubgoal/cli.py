@@ -101,8 +101,10 @@ def quickstart(args: argparse.Namespace) -> float:
         seed=args.seed,
         verbose=0,
     )
-    print(f"[2/4] Pretraining V(s, g) and the diffusion subgoal policy ({args.pretrain_steps} steps), then training "
-          f"online for {args.steps} env steps")
+    print(
+        f"[2/4] Pretraining V(s, g) and the diffusion subgoal policy ({args.pretrain_steps} steps), then training "
+        f"online for {args.steps} env steps"
+    )
     model.learn(args.steps, progress_bar=True)
     model_path = os.path.join(args.out_dir, "diffsubgoal_model.zip")
     model.save(model_path)
@@ -121,8 +123,10 @@ def quickstart(args: argparse.Namespace) -> float:
         os.path.join(args.out_dir, "subgoal_chain.png"),
         title=f"DiffSubgoal on {args.env} ({'success' if episode['success'] else 'failure'})",
     )
-    print(f"[4/4] Saved the model to {model_path} and the subgoal chain to {picture} "
-          f"({time.perf_counter() - start:.0f} s in all)")
+    print(
+        f"[4/4] Saved the model to {model_path} and the subgoal chain to {picture} "
+        f"({time.perf_counter() - start:.0f} s in all)"
+    )
     print(f"success rate over {args.eval_episodes} episodes: {success_rate:.2f}")
     return success_rate
 

@@ -25,6 +25,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 from torch import nn
 
+from sb3_diffsubgoal.common.utils import build_mlp
+
 __all__ = ["RND", "RNDRewardWrapper", "rnd_loss"]
 
 # Clip range of the normalised inputs (before both networks)
@@ -46,24 +48,6 @@ def rnd_loss(predicted: th.Tensor, target: th.Tensor) -> th.Tensor:
     if predicted.shape != target.shape:
         raise ValueError(f"Shape mismatch between predicted {tuple(predicted.shape)} and target {tuple(target.shape)}")
     return ((predicted - target) ** 2).mean(dim=-1).mean()
-
-
-def _create_mlp(input_dim: int, output_dim: int, net_arch: list[int]) -> nn.Sequential:
-    """
-    Build a ReLU MLP ``input_dim -> net_arch... -> output_dim`` (no activation on the output).
-
-    :param input_dim: Input dimension.
-    :param output_dim: Output dimension.
-    :param net_arch: Sizes of the hidden layers.
-    :return: The MLP.
-    """
-    layers: list[nn.Module] = []
-    last_dim = input_dim
-    for hidden_dim in net_arch:
-        layers += [nn.Linear(last_dim, hidden_dim), nn.ReLU()]
-        last_dim = hidden_dim
-    layers.append(nn.Linear(last_dim, output_dim))
-    return nn.Sequential(*layers)
 
 
 class RND(nn.Module):
@@ -112,8 +96,8 @@ class RND(nn.Module):
         self.net_arch = list(net_arch)
         self.learning_rate = learning_rate
 
-        self.target = _create_mlp(input_dim, output_dim, self.net_arch)
-        self.predictor = _create_mlp(input_dim, output_dim, self.net_arch)
+        self.target = build_mlp(input_dim, output_dim, self.net_arch)
+        self.predictor = build_mlp(input_dim, output_dim, self.net_arch)
         # The target network is fixed: never updated
         self.target.requires_grad_(False)
 

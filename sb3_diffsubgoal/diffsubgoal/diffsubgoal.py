@@ -84,6 +84,8 @@ class DiffSubgoal(SAC):
     :param pretrain_batch_size: Batch size of the offline models (paper: 1024)
     :param value_net_arch: Hidden widths of each value head (paper: 512, 512, 512)
     :param subgoal_net_arch: Hidden widths of the diffusion noise predictor (paper: 256, 256)
+    :param subgoal_policy_kwargs: Extra keyword arguments of
+        :class:`~sb3_diffsubgoal.subgoals.diffusion.DiffusionSubgoalPolicy` (e.g. ``activation_fn=nn.Mish``, ``beta_max``)
     :param subgoal_learning_rate: Adam learning rate of V and of the subgoal policy (paper: 3e-4)
     :param expectile: IQL expectile of V (paper: 0.7)
     :param awr_temperature: Temperature beta of the advantage weights (paper: 1.0)
@@ -146,6 +148,7 @@ class DiffSubgoal(SAC):
         pretrain_batch_size: int = 1024,
         value_net_arch: Sequence[int] = (512, 512, 512),
         subgoal_net_arch: Sequence[int] = (256, 256),
+        subgoal_policy_kwargs: dict[str, Any] | None = None,
         subgoal_learning_rate: float = 3e-4,
         expectile: float = 0.7,
         awr_temperature: float = 1.0,
@@ -198,6 +201,7 @@ class DiffSubgoal(SAC):
         self.pretrain_batch_size = pretrain_batch_size
         self.value_net_arch = tuple(value_net_arch)
         self.subgoal_net_arch = tuple(subgoal_net_arch)
+        self.subgoal_policy_kwargs = subgoal_policy_kwargs or {}
         self.subgoal_learning_rate = subgoal_learning_rate
         self.expectile = expectile
         self.awr_temperature = awr_temperature
@@ -315,7 +319,11 @@ class DiffSubgoal(SAC):
         self.value_net_target.requires_grad_(False)
         self.value_optimizer = th.optim.Adam(self.value_net.parameters(), lr=self.subgoal_learning_rate)
         self.subgoal_policy = DiffusionSubgoalPolicy(
-            observation_dim, goal_dim, self.subgoal_net_arch, n_diffusion_steps=self.n_diffusion_steps
+            observation_dim,
+            goal_dim,
+            self.subgoal_net_arch,
+            n_diffusion_steps=self.n_diffusion_steps,
+            **self.subgoal_policy_kwargs,
         ).to(self.device)
         self.subgoal_optimizer = th.optim.Adam(self.subgoal_policy.parameters(), lr=self.subgoal_learning_rate)
         self.rnd = RND(observation_dim + action_dim, **self.rnd_kwargs).to(self.device)
