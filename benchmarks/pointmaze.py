@@ -14,12 +14,11 @@ import json
 import os
 import time
 
-import numpy as np
 import torch as th
 from stable_baselines3 import SAC, HerReplayBuffer
-from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_diffsubgoal import DiffSubgoal
+from sb3_diffsubgoal.cli import evaluate_success
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import generate_dataset, load_dataset
 
@@ -98,15 +97,8 @@ def main() -> None:
         elapsed = time.perf_counter() - start
         train_seconds += elapsed
         done_steps += chunk
-        successes: list[bool] = []
-        evaluate_policy(
-            model,
-            eval_env,
-            n_eval_episodes=args.eval_episodes,
-            deterministic=True,
-            callback=lambda local, _: successes.append(bool(local["info"].get("is_success"))) if local["done"] else None,
-        )
-        curve.append({"steps": done_steps, "success_rate": float(np.mean(successes)), "train_seconds": train_seconds})
+        success_rate = evaluate_success(model, eval_env, args.eval_episodes)
+        curve.append({"steps": done_steps, "success_rate": success_rate, "train_seconds": train_seconds})
         print(json.dumps({"algo": args.algo, "env": args.env, "seed": args.seed, **curve[-1]}), flush=True)
 
     result = {
