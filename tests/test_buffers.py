@@ -25,6 +25,7 @@ def make_sac(env, n_steps: int = 200, **buffer_kwargs) -> SAC:
     model = SAC(
         "MultiInputPolicy",
         env,
+        buffer_size=10_000,
         replay_buffer_class=DiffSubgoalHerReplayBuffer,
         replay_buffer_kwargs=buffer_kwargs,
         policy_kwargs=dict(net_arch=[16]),
@@ -44,7 +45,11 @@ def dataset():
 def sac_model():
     # 200 steps = 4 finished episodes of 50 steps
     return make_sac(
-        make_env(), relabel_reward="goal_reached", future_offset_scale=5.0, zero_offset_prob=0.3, store_online_trajectories=True
+        make_env(),
+        relabel_reward="goal_reached",
+        future_offset_scale=5.0,
+        zero_offset_prob=0.3,
+        store_online_trajectories=True,
     )
 
 
@@ -263,6 +268,20 @@ def test_trajectory_store_rejects_bad_trajectories():
     np.testing.assert_array_equal(store._trajectory_end[[0, 699, 700, 1399]], [699, 699, 1399, 1399])
 
 
+def test_goal_reached(vec_env):
+    achieved = np.array([[0.0, 0.0], [0.3, 0.0], [0.0, 0.44], [0.5, 0.0], [3.0, 4.0]])
+    desired = np.zeros_like(achieved)
+    # from the env's compute_reward: PointMaze reaches within 0.45
+    np.testing.assert_array_equal(empty_buffer(vec_env).goal_reached(achieved, desired), [True, True, True, False, False])
+    # with a threshold: distance <= threshold (5 is reached at threshold 5)
+    np.testing.assert_array_equal(
+        empty_buffer(vec_env, goal_threshold=5.0).goal_reached(achieved, desired), [True, True, True, True, True]
+    )
+    np.testing.assert_array_equal(
+        empty_buffer(vec_env, goal_threshold=0.35).goal_reached(achieved, desired), [True, True, False, False, False]
+    )
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
@@ -288,6 +307,7 @@ def test_save_load_replay_buffer_round_trip(sac_model, dataset, tmp_path):
     other = SAC(
         "MultiInputPolicy",
         make_env(),
+        buffer_size=10_000,
         replay_buffer_class=DiffSubgoalHerReplayBuffer,
         policy_kwargs=dict(net_arch=[16]),
         seed=1,
@@ -321,3 +341,24 @@ def test_save_load_replay_buffer_round_trip(sac_model, dataset, tmp_path):
     assert loaded.sample_value_batch(16, 0.99)["goal"].shape == (16, 2)
     other.learn(60, reset_num_timesteps=False)
     assert loaded_store.n_online_trajectories >= 5
+
+
+def test_online_copy_across_buffer_wraparound():
+    # no training (learning_starts > steps): seeded random actions, so both runs see the same 4 episodes
+    def run(buffer_size: int) -> TrajectoryStore:
+        model = SAC(
+            "MultiInputPolicy",
+            make_env(),
+            buffer_size=buffer_size,
+            replay_buffer_class=DiffSubgoalHerReplayBuffer,
+            replay_buffer_kwargs=dict(store_online_trajectories=True),
+            policy_kwargs=dict(net_arch=[16]),
+            learning_starts=1000,
+            seed=0,
+        )
+        return model.learn(200).replay_buffer.trajectories
+
+    reference, wrapped = run(1000), run(120)  # the third episode (rows 100..149) wraps at 120
+    assert wrapped.n_trajectories == reference.n_trajectories == 4
+    np.testing.assert_array_equal(wrapped.observations, reference.observations)
+    np.testing.assert_array_equal(wrapped.achieved_goals, reference.achieved_goals)

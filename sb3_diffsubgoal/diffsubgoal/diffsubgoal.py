@@ -379,7 +379,9 @@ class DiffSubgoal(SAC):
         self._rollout_state = None
         if not self._pretrained or self.online_subgoal_training:
             self._load_offline_dataset()
-        if not self._pretrained and self.pretrain_steps > 0 and self.replay_buffer.trajectories.n_states > 0:
+        store = self.replay_buffer.trajectories
+        has_offline_data = store.n_trajectories > store.n_online_trajectories
+        if not self._pretrained and self.pretrain_steps > 0 and has_offline_data:
             self.pretrain(progress_bar=progress_bar)
         return result
 

@@ -1,0 +1,36 @@
+import os
+
+import pytest
+
+from sb3_diffsubgoal.cli import main
+from sb3_diffsubgoal.datasets import load_dataset
+
+
+def test_dataset_generate_and_inspect(tmp_path, capsys):
+    output = str(tmp_path / "umaze.npz")
+    main(["dataset", "generate", "PointMaze_UMaze-v3", "--steps", "1500", "--seed", "3", "--output", output])
+    dataset = load_dataset(output)
+    assert dataset.n_transitions == 1500
+    assert dataset.actions is None
+    picture = str(tmp_path / "coverage.png")
+    main(["dataset", "inspect", output, "--plot", picture])
+    printed = capsys.readouterr().out
+    assert "1500" in printed
+    assert os.path.getsize(picture) > 1000
+
+
+def test_dataset_inspect_reports_bad_file(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_text("not numpy")
+    with pytest.raises(ValueError, match=r"bad\.npz"):
+        main(["dataset", "inspect", str(bad)])
+
+
+def test_quickstart_runs_end_to_end(tmp_path, capsys):
+    out_dir = str(tmp_path / "quick")
+    args = ["quickstart", "--steps", "400", "--dataset-steps", "3000", "--pretrain-steps", "30", "--net-width", "16"]
+    main([*args, "--eval-episodes", "2", "--out-dir", out_dir])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1].startswith("success rate over 2 episodes: ")
+    assert os.path.exists(os.path.join(out_dir, "diffsubgoal_model.zip"))
+    assert os.path.getsize(os.path.join(out_dir, "subgoal_chain.png")) > 1000

@@ -1,0 +1,171 @@
+"""DiffSubgoal save / load: every model, normaliser, statistic and optimizer state survives, with or without env."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_diffsubgoal.common.wrappers import make_goal_env
+from sb3_diffsubgoal.datasets import generate_dataset
+from sb3_diffsubgoal.diffsubgoal import DiffSubgoal
+
+ENV_ID = "PointMaze_UMaze-v3"
+TINY = dict(
+    buffer_size=10_000,
+    policy_kwargs=dict(net_arch=[16]),
+    value_net_arch=(32,),
+    subgoal_net_arch=(32,),
+    pretrain_steps=100,
+    pretrain_batch_size=64,
+    batch_size=32,
+    n_subgoal_samples=4,
+    learning_starts=60,
+    subgoal_interval=3,
+    rnd_coef=0.1,
+    seed=0,
+)
+EXPECTED_PARAMETERS = {
+    "policy",
+    "actor.optimizer",
+    "critic.optimizer",
+    "guidance_critic.optimizer",
+    "value_net",
+    "value_net_target",
+    "value_optimizer",
+    "subgoal_policy",
+    "subgoal_optimizer",
+    "rnd",
+    "rnd.optimizer",
+    "ent_coef_optimizer",
+}
+
+
+def make_env():
+    return make_goal_env(ENV_ID, continuing_task=False, max_episode_steps=50)
+
+
+def assert_same(a, b, name: str = "") -> None:
+    """Recursive equality of state dicts, optimizer states, tensors and plain values."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), name
+        for key in a:
+            assert_same(a[key], b[key], f"{name}.{key}")
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), name
+        for index, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{name}[{index}]")
+    elif isinstance(a, th.Tensor):
+        assert th.equal(a, b), name
+    else:
+        assert a == b, name
+
+
+def count_pretrain_calls(monkeypatch) -> list[int]:
+    """Count DiffSubgoal.pretrain calls (patched on the class, so saved models hold no test function)."""
+    calls: list[int] = []
+    original = DiffSubgoal.pretrain
+
+    def counted(self, *args, **kwargs):
+        calls.append(self.num_timesteps)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(DiffSubgoal, "pretrain", counted)
+    return calls
+
+
+def rollout(model: DiffSubgoal, n_steps: int = 10, seed: int = 5):
+    """Deterministic actions and subgoal states of a rollout carrying the state, on a fresh env."""
+    env = make_env()
+    obs, _ = env.reset(seed=seed)
+    state, episode_start = None, np.array([True])
+    actions, subgoals, observations = [], [], []
+    for _ in range(n_steps):
+        observations.append(obs)
+        action, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+        actions.append(action)
+        subgoals.append(state[0].copy())
+        obs, _, terminated, truncated, _ = env.step(action)
+        episode_start = np.array([terminated or truncated])
+    env.close()
+    return np.array(actions), np.array(subgoals), observations
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    dataset = generate_dataset(ENV_ID, n_steps=2000, seed=0, progress_bar=False)
+    model = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=dataset, **TINY)
+    model.learn(150)
+    path = tmp_path_factory.mktemp("model") / "diffsubgoal.zip"
+    model.save(path)
+    return model, path
+
+
+def test_parameters_cover_every_model(saved):
+    model, _ = saved
+    parameters = model.get_parameters()
+    assert EXPECTED_PARAMETERS <= set(parameters)
+    assert any(key.startswith("guidance_critic.") for key in parameters["policy"])
+    assert {"observation_normalizer.mean", "goal_normalizer.low", "goal_normalizer.high", "alpha_bars"} <= set(
+        parameters["subgoal_policy"]
+    )
+    assert {"input_mean", "input_var", "error_mean", "error_count"} <= set(parameters["rnd"])
+    assert parameters["rnd"]["input_count"].item() > 1  # the bonus ran: non-trivial statistics to restore
+    assert parameters["guidance_critic.optimizer"]["state"]  # Adam moments exist
+
+
+@pytest.mark.parametrize("with_env", [True, False])
+def test_load_restores_everything(saved, with_env):
+    model, path = saved
+    loaded = DiffSubgoal.load(path, env=make_env() if with_env else None)
+    assert loaded._pretrained
+    assert loaded.subgoal_interval == 3 and loaded.n_subgoal_samples == 4 and loaded.rnd_coef == 0.1
+    assert (loaded.env is None) is (not with_env)
+    assert_same(loaded.get_parameters(), model.get_parameters())
+    # policy.guidance_critic and the alias are the same module after loading
+    assert loaded.guidance_critic is loaded.policy.guidance_critic
+
+    actions, subgoals, observations = rollout(model)
+    loaded_actions, loaded_subgoals, loaded_observations = rollout(loaded)
+    np.testing.assert_array_equal(loaded_actions, actions)
+    np.testing.assert_array_equal(loaded_subgoals, subgoals)
+    for obs, loaded_obs in zip(observations, loaded_observations, strict=True):
+        np.testing.assert_array_equal(loaded_obs["observation"], obs["observation"])
+    batch = {key: np.stack([obs[key] for obs in observations]) for key in observations[0]}
+    np.testing.assert_array_equal(loaded.predict_subgoal(batch), model.predict_subgoal(batch))
+    # real subgoals (the trained policy), not the env goal passed through
+    assert not np.allclose(subgoals[:, 0], batch["desired_goal"])
+
+
+def test_load_without_env_then_set_env_and_learn(saved, monkeypatch):
+    model, path = saved
+    loaded = DiffSubgoal.load(path)
+    assert loaded.env is None and loaded.replay_buffer is None
+    calls = count_pretrain_calls(monkeypatch)
+    loaded.set_env(make_env())
+    actor_before = [p.clone() for p in loaded.actor.parameters()]
+    loaded.learn(100)
+    assert calls == [] and loaded._pretrained
+    assert loaded.num_timesteps == 100
+    assert loaded.replay_buffer.pos == 100
+    assert any(not th.equal(a, b) for a, b in zip(actor_before, loaded.actor.parameters(), strict=True))
+    # pretrained models stay untouched without online subgoal training
+    assert_same(loaded.subgoal_policy.state_dict(), model.subgoal_policy.state_dict())
+
+
+def test_load_with_env_continues_learning(saved, tmp_path, monkeypatch):
+    model, path = saved
+    loaded = DiffSubgoal.load(path, env=make_env())
+    calls = count_pretrain_calls(monkeypatch)
+    assert loaded.num_timesteps == 150
+    n_updates = loaded._n_updates
+    assert n_updates == model._n_updates > 0
+    loaded.learn(100, reset_num_timesteps=False)
+    assert calls == []
+    # a fresh buffer: HER trains only once its first 50-step episode has finished (steps 200..250)
+    assert loaded.num_timesteps == 250 and loaded._n_updates == n_updates + 51
+    # and it saves / loads again after more training
+    loaded.save(tmp_path / "again.zip")
+    again = DiffSubgoal.load(tmp_path / "again.zip")
+    assert_same(again.get_parameters(), loaded.get_parameters())
+    assert again._pretrained and again.num_timesteps == 250
