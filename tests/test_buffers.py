@@ -4,21 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import ENV_ID, EPISODE_STEPS, make_env
 from stable_baselines3 import SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_diffsubgoal.common.buffers import DiffSubgoalHerReplayBuffer
 from sb3_diffsubgoal.common.trajectories import TrajectoryStore
-from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import generate_dataset
-
-ENV_ID = "PointMaze_UMaze-v3"
-EPISODE_STEPS = 50
-
-
-def make_env():
-    return make_goal_env(ENV_ID, continuing_task=False, max_episode_steps=EPISODE_STEPS)
 
 
 def make_sac(env, n_steps: int = 200, **buffer_kwargs) -> SAC:

@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import ENV_ID, EPISODE_STEPS, assert_same, make_env
 from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -16,12 +17,9 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_diffsubgoal.common.buffers import DiffSubgoalHerReplayBuffer
-from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import DatasetError, ObservationDataset, generate_dataset
 from sb3_diffsubgoal.diffsubgoal import DiffSubgoal
 
-ENV_ID = "PointMaze_UMaze-v3"
-EPISODE_STEPS = 50
 TINY = dict(
     buffer_size=10_000,
     policy_kwargs=dict(net_arch=[16]),
@@ -34,10 +32,6 @@ TINY = dict(
     learning_starts=100,
     seed=0,
 )
-
-
-def make_env():
-    return make_goal_env(ENV_ID, continuing_task=False, max_episode_steps=EPISODE_STEPS)
 
 
 def make_model(env, **kwargs) -> DiffSubgoal:
@@ -63,22 +57,6 @@ def read_csv(path) -> list[dict[str, str]]:
 
 def column(rows: list[dict[str, str]], key: str) -> list[float]:
     return [float(row[key]) for row in rows if row.get(key) not in (None, "")]
-
-
-def assert_same(a, b, name: str = "") -> None:
-    """Recursive equality of state dicts, optimizer states, tensors and plain values."""
-    if isinstance(a, dict):
-        assert isinstance(b, dict) and a.keys() == b.keys(), name
-        for key in a:
-            assert_same(a[key], b[key], f"{name}.{key}")
-    elif isinstance(a, list | tuple):
-        assert len(a) == len(b), name
-        for index, (x, y) in enumerate(zip(a, b, strict=True)):
-            assert_same(x, y, f"{name}[{index}]")
-    elif isinstance(a, th.Tensor):
-        assert th.equal(a, b), name
-    else:
-        assert a == b, name
 
 
 def stack_obs(observations: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:

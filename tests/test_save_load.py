@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from helpers import ENV_ID, assert_same, make_env
 
-from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import generate_dataset
 from sb3_diffsubgoal.diffsubgoal import DiffSubgoal
 
-ENV_ID = "PointMaze_UMaze-v3"
 TINY = dict(
     buffer_size=10_000,
     policy_kwargs=dict(net_arch=[16]),
@@ -39,26 +38,6 @@ EXPECTED_PARAMETERS = {
     "rnd.optimizer",
     "ent_coef_optimizer",
 }
-
-
-def make_env():
-    return make_goal_env(ENV_ID, continuing_task=False, max_episode_steps=50)
-
-
-def assert_same(a, b, name: str = "") -> None:
-    """Recursive equality of state dicts, optimizer states, tensors and plain values."""
-    if isinstance(a, dict):
-        assert isinstance(b, dict) and a.keys() == b.keys(), name
-        for key in a:
-            assert_same(a[key], b[key], f"{name}.{key}")
-    elif isinstance(a, list | tuple):
-        assert len(a) == len(b), name
-        for index, (x, y) in enumerate(zip(a, b, strict=True)):
-            assert_same(x, y, f"{name}[{index}]")
-    elif isinstance(a, th.Tensor):
-        assert th.equal(a, b), name
-    else:
-        assert a == b, name
 
 
 def count_pretrain_calls(monkeypatch) -> list[int]:
