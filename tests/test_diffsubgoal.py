@@ -142,6 +142,15 @@ def test_eval_callback_reports_success(trained, tmp_path):
     assert saved["successes"].shape == (2, 2)
 
 
+def test_eval_callback_with_plain_gym_env_reports_success(trained, tmp_path):
+    """A raw gym.make PointMaze eval env (info["success"] only) still gives EvalCallback success rates."""
+    model, _, _, _ = trained
+    raw_env = Monitor(gym.make(ENV_ID, continuing_task=False, max_episode_steps=EPISODE_STEPS))
+    callback = EvalCallback(raw_env, eval_freq=50, n_eval_episodes=2, log_path=str(tmp_path), deterministic=True)
+    model.learn(50, callback=callback, reset_num_timesteps=False)
+    assert [len(successes) for successes in callback.evaluations_successes] == [2]
+
+
 @pytest.fixture(scope="module")
 def online_model():
     """A model without dataset learned 200 steps (4 episodes), training from step 60."""

@@ -11,7 +11,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
@@ -297,6 +297,18 @@ class DiffSubgoal(SAC):
         if not is_vecenv_wrapped(vec_env, VecSuccessInfoWrapper):
             vec_env = VecSuccessInfoWrapper(vec_env)
         return vec_env
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        # EvalCallback reads success from info["is_success"]: give its eval env the same success adapter.
+        callback = super()._init_callback(callback, progress_bar)
+        pending = [callback]
+        while pending:
+            current = pending.pop()
+            if isinstance(current, CallbackList):
+                pending.extend(current.callbacks)
+            elif isinstance(current, EvalCallback) and not is_vecenv_wrapped(current.eval_env, VecSuccessInfoWrapper):
+                current.eval_env = VecSuccessInfoWrapper(current.eval_env)
+        return callback
 
     def _setup_model(self) -> None:
         # A model loaded without env (predict only) gets its replay buffer when an env is set and learn() starts.
