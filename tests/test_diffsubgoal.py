@@ -368,3 +368,10 @@ def test_vec_normalize_rejected():
     with pytest.raises(ValueError, match="VecNormalize"):
         model.learn(10)
     vec_env.close()
+
+
+def test_guidance_coefficient_schedule(trained):
+    model = trained[0]
+    assert (model.guidance_decay_steps, model.guidance_coef_start, model.guidance_coef_end) == (70_000, 1.0, 0.3)
+    # 1 -> 0.3 linearly over 70k updates, then constant
+    assert [model.guidance_coef(step) for step in (0, 35_000, 70_000, 10**6)] == pytest.approx([1.0, 0.65, 0.3, 0.3])

@@ -554,11 +554,15 @@ class DiffSubgoal(SAC):
         self._last_episode_starts = np.asarray(dones, dtype=bool)
 
     # ------------------------------------------------------------------ training
-    def guidance_coef(self) -> float:
-        """Current weight c of the guidance critic (linear decay over ``guidance_decay_steps`` updates)."""
-        return linear_schedule_value(
-            self.guidance_coef_start, self.guidance_coef_end, self.guidance_decay_steps, self._n_updates
-        )
+    def guidance_coef(self, update_index: int | None = None) -> float:
+        """
+        Weight c of the guidance critic, decaying linearly over ``guidance_decay_steps`` updates.
+
+        :param update_index: Update at which to evaluate the schedule (default: the number of updates so far)
+        :return: c
+        """
+        step = self._n_updates if update_index is None else update_index
+        return linear_schedule_value(self.guidance_coef_start, self.guidance_coef_end, self.guidance_decay_steps, step)
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         if not (self.replay_buffer.ep_length > 0).any():
@@ -570,8 +574,8 @@ class DiffSubgoal(SAC):
         self._update_learning_rate(optimizers)
 
         metrics: dict[str, list[float]] = {}
-        for _ in range(gradient_steps):
-            step_metrics = self._train_low_level(batch_size)
+        for gradient_step in range(gradient_steps):
+            step_metrics = self._train_low_level(batch_size, update_index=self._n_updates + gradient_step)
             if self.online_subgoal_training and self.replay_buffer.trajectories.n_states > 0:
                 step_metrics.update(self._train_subgoal_models(batch_size))
             for key, value in step_metrics.items():
@@ -600,8 +604,14 @@ class DiffSubgoal(SAC):
         self.ent_coef_optimizer.step()
         return ent_coef, {"ent_coef": ent_coef.item(), "ent_coef_loss": ent_coef_loss.item()}
 
-    def _train_low_level(self, batch_size: int) -> dict[str, float]:
-        """One SAC step on a HER batch, with the guidance critic and the optional RND bonus."""
+    def _train_low_level(self, batch_size: int, update_index: int) -> dict[str, float]:
+        """
+        One SAC step on a HER batch, with the guidance critic and the optional RND bonus.
+
+        :param batch_size: Minibatch size
+        :param update_index: Index of this update since the start (target updates and the guidance schedule)
+        :return: The metrics of this step
+        """
         data = self.replay_buffer.sample(batch_size)
         observations, next_observations = data.observations, data.next_observations
         rewards = data.rewards
@@ -645,7 +655,7 @@ class DiffSubgoal(SAC):
             self.guidance_critic.optimizer.zero_grad()
             guidance_loss.backward()
             self.guidance_critic.optimizer.step()
-            guidance_coef = self.guidance_coef()
+            guidance_coef = self.guidance_coef(update_index)
             guidance_value = self.guidance_critic(observations, actions_pi)[0].reshape(-1)
             metrics.update(guidance_loss=guidance_loss.item(), intrinsic_reward=reward_i.mean().item())
         metrics["guidance_coef"] = guidance_coef
@@ -658,7 +668,7 @@ class DiffSubgoal(SAC):
         self.actor.optimizer.step()
         metrics["actor_loss"] = actor_loss.item()
 
-        if (self._n_updates + 1) % self.target_update_interval == 0:
+        if update_index % self.target_update_interval == 0:
             polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
             polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
         return metrics
