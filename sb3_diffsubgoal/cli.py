@@ -155,6 +155,28 @@ def dataset_inspect(args: argparse.Namespace) -> None:
         print(f"coverage picture: {plot_dataset_coverage(dataset, env_id, args.plot)}")
 
 
+def dataset_corrupt(args: argparse.Namespace) -> None:
+    from sb3_diffsubgoal.datasets import load_dataset, summarize_dataset
+    from sb3_diffsubgoal.datasets.corruptions import corrupt
+
+    options = dict(fraction=args.fraction, fragment_length=args.fragment_length, noise_scale=args.noise_scale)
+    center = None if args.center is None else [float(value) for value in args.center.split(",")]
+    dataset = corrupt(load_dataset(args.path), args.kind, center=center, radius=args.radius, seed=args.seed, **options)
+    print(summarize_dataset(dataset))
+    print(f"saved to {dataset.save(args.output)}")
+
+
+def dataset_plot(args: argparse.Namespace) -> None:
+    from sb3_diffsubgoal.datasets import load_dataset
+    from sb3_diffsubgoal.viz import plot_dataset_coverage
+
+    dataset = load_dataset(args.path)
+    env_id = args.env or dataset.metadata.get("env_id")
+    if env_id is None:
+        raise SystemExit("dataset plot needs --env: the dataset metadata names no env_id")
+    print(f"coverage picture: {plot_dataset_coverage(dataset, env_id, args.output)}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-diffsubgoal", description="DiffSubgoal for Stable-Baselines3")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -186,6 +208,22 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("--plot", default=None, help="write an xy coverage PNG here (maze envs)")
     inspect.add_argument("--env", default=None, help="env id for the picture (default: from the metadata)")
     inspect.set_defaults(func=dataset_inspect)
+    plot = dataset_commands.add_parser("plot", help="xy coverage PNG over the maze")
+    plot.add_argument("path")
+    plot.add_argument("--output", "-o", required=True, help="output PNG path")
+    plot.add_argument("--env", default=None, help="env id (default: from the metadata)")
+    plot.set_defaults(func=dataset_plot)
+    corrupt = dataset_commands.add_parser("corrupt", help="mini / incomplete / noisy / unsuccess copy of a dataset")
+    corrupt.add_argument("path")
+    corrupt.add_argument("--kind", required=True, choices=["mini", "incomplete", "noisy", "unsuccess"])
+    corrupt.add_argument("--fraction", type=float, default=0.1, help="mini: fraction of trajectories kept")
+    corrupt.add_argument("--fragment-length", type=int, default=50, help="incomplete: transitions per fragment")
+    corrupt.add_argument("--noise-scale", type=float, default=0.1, help="noisy: std of the observation noise")
+    corrupt.add_argument("--center", default=None, help="unsuccess: goal-space point, comma separated (e.g. 1,1)")
+    corrupt.add_argument("--radius", type=float, default=0.5, help="unsuccess: radius around --center")
+    corrupt.add_argument("--seed", type=int, default=0)
+    corrupt.add_argument("--output", "-o", required=True, help="output .npz path")
+    corrupt.set_defaults(func=dataset_corrupt)
     return parser
 
 

@@ -34,3 +34,16 @@ def test_quickstart_runs_end_to_end(tmp_path, capsys):
     assert lines[-1].startswith("success rate over 2 episodes: ")
     assert os.path.exists(os.path.join(out_dir, "diffsubgoal_model.zip"))
     assert os.path.getsize(os.path.join(out_dir, "subgoal_chain.png")) > 1000
+
+
+def test_dataset_corrupt_and_plot(tmp_path, capsys):
+    source = str(tmp_path / "clean.npz")
+    main(["dataset", "generate", "PointMaze_UMaze-v3", "--steps", "1200", "--output", source])
+    fragments = str(tmp_path / "fragments.npz")
+    main(["dataset", "corrupt", source, "--kind", "incomplete", "--fragment-length", "100", "-o", fragments])
+    corrupted = load_dataset(fragments)
+    assert corrupted.n_episodes == 12 and corrupted.n_transitions == 1200
+    assert corrupted.metadata["corruption"]["kind"] == "incomplete"
+    picture = str(tmp_path / "coverage.png")
+    main(["dataset", "plot", fragments, "-o", picture])
+    assert os.path.getsize(picture) > 1000
