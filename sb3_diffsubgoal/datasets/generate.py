@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
+from sb3_diffsubgoal.datasets.generators.fetch import SUPPORTED_ENV_IDS as FETCH_ENV_IDS
+from sb3_diffsubgoal.datasets.generators.fetch import generate_fetch
 from sb3_diffsubgoal.datasets.generators.pointmaze import SUPPORTED_ENV_IDS as POINTMAZE_ENV_IDS
 from sb3_diffsubgoal.datasets.generators.pointmaze import generate_pointmaze
 
@@ -104,3 +106,4 @@ def generate_dataset(
 
 
 register_generator("pointmaze", "PointMaze_", generate_pointmaze, POINTMAZE_ENV_IDS)
+register_generator("fetch", "Fetch", generate_fetch, FETCH_ENV_IDS)

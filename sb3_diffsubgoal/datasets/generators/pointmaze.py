@@ -16,6 +16,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
+from sb3_diffsubgoal.datasets.generators.common import provenance
 
 SUPPORTED_ENV_IDS = tuple(f"PointMaze_{maze}{reward}-v3" for maze in ("UMaze", "Medium", "Large") for reward in ("", "Dense"))
 GENERATOR_NAME = "pointmaze_waypoint_pd"
@@ -269,20 +270,7 @@ def _metadata(env_id: str, n_steps: int, seed: int, noise: float, episode_length
     :param maze_map: Custom maze layout or None.
     :return: The metadata dict.
     """
-    import gymnasium_robotics
-    import mujoco
-
-    metadata = {
-        "env_id": env_id,
-        "generator": GENERATOR_NAME,
-        "seed": seed,
-        "noise": noise,
-        "episode_length": episode_length,
-        "n_steps": n_steps,
-        "mujoco_version": mujoco.__version__,
-        "gymnasium_robotics_version": gymnasium_robotics.__version__,
-        "gymnasium_version": gym.__version__,
-    }
+    metadata = provenance(env_id, GENERATOR_NAME, n_steps, seed, noise, episode_length=episode_length)
     if maze_map is not None:
         metadata["maze_map"] = maze_map
     return metadata
