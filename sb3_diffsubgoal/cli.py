@@ -12,7 +12,7 @@ import numpy as np
 
 QUICKSTART_DEFAULTS = {
     "env": "PointMaze_UMaze-v3",
-    "steps": 20_000,
+    "steps": 10_000,
     "dataset_steps": 200_000,
     "pretrain_steps": 5_000,
     "subgoal_steps": 25,
