@@ -1,6 +1,18 @@
-"""Observation-only goal-reaching datasets: format, loading, generation and summaries."""
+"""Observation-only goal-reaching datasets: format, loading (ours and foreign layouts), generation and summaries."""
 
 from sb3_diffsubgoal.datasets.format import DatasetError, ObservationDataset, load_dataset, summarize_dataset
 from sb3_diffsubgoal.datasets.generate import generate_dataset, supported_env_ids
+from sb3_diffsubgoal.datasets.loaders import LoadOptions, export_to_minari, find_minari_dataset, minari_root
 
-__all__ = ["DatasetError", "ObservationDataset", "generate_dataset", "load_dataset", "summarize_dataset", "supported_env_ids"]
+__all__ = [
+    "DatasetError",
+    "LoadOptions",
+    "ObservationDataset",
+    "export_to_minari",
+    "find_minari_dataset",
+    "generate_dataset",
+    "load_dataset",
+    "minari_root",
+    "summarize_dataset",
+    "supported_env_ids",
+]

@@ -23,7 +23,8 @@ from sb3_diffsubgoal.common.buffers import DiffSubgoalHerReplayBuffer
 from sb3_diffsubgoal.common.rnd import RND
 from sb3_diffsubgoal.common.utils import linear_schedule_value
 from sb3_diffsubgoal.common.wrappers import VecSuccessInfoWrapper
-from sb3_diffsubgoal.datasets import ObservationDataset, load_dataset
+from sb3_diffsubgoal.datasets import DatasetError, ObservationDataset, load_dataset
+from sb3_diffsubgoal.datasets.loaders import find_minari_dataset
 from sb3_diffsubgoal.diffsubgoal.losses import guidance_critic_loss, guided_actor_loss, intrinsic_reward
 from sb3_diffsubgoal.diffsubgoal.policies import DiffSubgoalPolicy, MultiInputPolicy
 from sb3_diffsubgoal.subgoals.diffusion import DiffusionSubgoalPolicy
@@ -288,8 +289,18 @@ class DiffSubgoal(SAC):
             self.offline_dataset.check_compatible(space)
         elif self.offline_dataset is not None:
             self.offline_dataset = os.fspath(self.offline_dataset)
-            if not os.path.exists(self.offline_dataset):
-                raise FileNotFoundError(f"offline_dataset: no such file or directory: {self.offline_dataset!r}")
+            if not os.path.exists(self.offline_dataset) and not self._is_local_minari_id(self.offline_dataset):
+                raise FileNotFoundError(
+                    f"offline_dataset: no such file or directory, and no local Minari dataset: {self.offline_dataset!r}"
+                )
+
+    @staticmethod
+    def _is_local_minari_id(source: str) -> bool:
+        try:
+            find_minari_dataset(source)
+        except DatasetError:
+            return False
+        return True
 
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
