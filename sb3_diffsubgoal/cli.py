@@ -155,6 +155,35 @@ def dataset_inspect(args: argparse.Namespace) -> None:
         print(f"coverage picture: {plot_dataset_coverage(dataset, env_id, args.plot)}")
 
 
+def _goal_slice(text: str | None):
+    """``"a:b"`` -> a function taking ``observations[..., a:b]`` as achieved goals (None: no function)."""
+    if text is None:
+        return None
+    start, _, stop = text.partition(":")
+    columns = slice(int(start) if start else None, int(stop) if stop else None)
+    return lambda observations: observations[..., columns]
+
+
+def dataset_convert(args: argparse.Namespace) -> None:
+    from sb3_diffsubgoal.datasets import export_to_minari, load_dataset, summarize_dataset
+
+    dataset = load_dataset(
+        args.source,
+        format=args.format,
+        achieved_goal_fn=_goal_slice(args.goal_slice),
+        env_id=args.env,
+        layout=args.layout,
+        frame=args.frame,
+        keep_actions=args.keep_actions,
+        include_val=args.include_val,
+    )
+    print(summarize_dataset(dataset))
+    if args.output:
+        print(f"saved to {dataset.save(args.output)}")
+    if args.minari_id:
+        print(f"Minari dataset written to {export_to_minari(dataset, args.minari_id, env=args.env)}")
+
+
 def dataset_corrupt(args: argparse.Namespace) -> None:
     from sb3_diffsubgoal.datasets import load_dataset, summarize_dataset
     from sb3_diffsubgoal.datasets.corruptions import corrupt
@@ -213,6 +242,18 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--output", "-o", required=True, help="output PNG path")
     plot.add_argument("--env", default=None, help="env id (default: from the metadata)")
     plot.set_defaults(func=dataset_plot)
+    convert = dataset_commands.add_parser("convert", help="read Minari / D4RL / OGBench / .npy data; write .npz or Minari")
+    convert.add_argument("source", help="file, folder or local Minari dataset id")
+    convert.add_argument("--output", "-o", default=None, help="write our .npz here")
+    convert.add_argument("--minari-id", default=None, help="also write a local Minari dataset with this id")
+    convert.add_argument("--env", default=None, help="target env id (frame conversion, Minari export, metadata)")
+    convert.add_argument("--format", default=None, help="force the input format instead of detecting it")
+    convert.add_argument("--goal-slice", default=None, help="achieved goal = observation[..., a:b], e.g. 0:3")
+    convert.add_argument("--layout", default=None, help="d4rl_maze2d, d4rl_antmaze, xy or flat (D4RL/OGBench)")
+    convert.add_argument("--frame", default=None, help="convert maze xy from d4rl_maze2d or ogbench coordinates")
+    convert.add_argument("--keep-actions", action="store_true")
+    convert.add_argument("--include-val", action="store_true", help="OGBench: also read <name>-val.npz")
+    convert.set_defaults(func=dataset_convert)
     corrupt = dataset_commands.add_parser("corrupt", help="mini / incomplete / noisy / unsuccess copy of a dataset")
     corrupt.add_argument("path")
     corrupt.add_argument("--kind", required=True, choices=["mini", "incomplete", "noisy", "unsuccess"])

@@ -1,5 +1,6 @@
 import os
 
+import numpy as np
 import pytest
 
 from sb3_diffsubgoal.cli import main
@@ -47,3 +48,20 @@ def test_dataset_corrupt_and_plot(tmp_path, capsys):
     picture = str(tmp_path / "coverage.png")
     main(["dataset", "plot", fragments, "-o", picture])
     assert os.path.getsize(picture) > 1000
+
+
+def test_dataset_convert_npy_folder_to_npz_and_minari(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    folder = tmp_path / "npy"
+    folder.mkdir()
+    states = np.stack([np.arange(6.0), np.zeros(6), np.ones(6), np.ones(6)], axis=1)  # one 6-transition episode
+    np.save(folder / "state.npy", states)
+    np.save(folder / "next_state.npy", states + np.array([1.0, 0.0, 0.0, 0.0]))
+    np.save(folder / "not_done.npy", np.array([1, 1, 1, 1, 1, 0]))
+    output = str(tmp_path / "converted.npz")
+    args = ["dataset", "convert", str(folder), "--goal-slice", "0:2", "-o", output]
+    main([*args, "--minari-id", "toy/line-v0", "--env", "PointMaze_UMaze-v3"])
+    converted = load_dataset(output)
+    assert converted.n_episodes == 1 and converted.n_states == 7
+    assert np.array_equal(converted.achieved_goal[:, 0], np.arange(7.0))
+    assert load_dataset("toy/line-v0").n_states == 7
