@@ -20,6 +20,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
+from sb3_diffsubgoal.envs import register_robotics_envs
 
 WALL_COLOR = "0.55"
 
@@ -65,9 +66,8 @@ def _maze_layout(env_id: str) -> tuple[list[list], float]:
     :return: ``(maze_map, maze_size_scaling)``.
     """
     import gymnasium as gym
-    import gymnasium_robotics
 
-    gym.register_envs(gymnasium_robotics)
+    register_robotics_envs()
     env = gym.make(env_id)
     try:
         maze = env.unwrapped.maze

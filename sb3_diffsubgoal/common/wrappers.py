@@ -8,6 +8,8 @@ import gymnasium as gym
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
+from sb3_diffsubgoal.envs import register_robotics_envs
+
 SUCCESS_KEYS = ("success", "goal_achieved")
 
 
@@ -60,10 +62,3 @@ def make_goal_env(env_id: str, **kwargs: Any) -> gym.Env:
     """
     register_robotics_envs()
     return SuccessInfoWrapper(gym.make(env_id, **kwargs))
-
-
-def register_robotics_envs() -> None:
-    """Register gymnasium-robotics envs (gymnasium 1.x does not do it on import)."""
-    import gymnasium_robotics
-
-    gym.register_envs(gymnasium_robotics)

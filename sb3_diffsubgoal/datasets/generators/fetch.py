@@ -8,6 +8,7 @@ from tqdm.auto import tqdm
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
 from sb3_diffsubgoal.datasets.generators.common import provenance
+from sb3_diffsubgoal.envs import register_robotics_envs
 
 REACH_ENV_IDS = ("FetchReach-v4",)
 PICK_AND_PLACE_ENV_IDS = ("FetchPickAndPlace-v4",)
@@ -95,9 +96,7 @@ def generate_fetch(
         raise ValueError(f"no Fetch generator for {env_id!r}; supported: {SUPPORTED_ENV_IDS}")
     if noise < 0:
         raise ValueError(f"noise must be non-negative, got {noise}")
-    import gymnasium_robotics
-
-    gym.register_envs(gymnasium_robotics)
+    register_robotics_envs()
     env = gym.make(env_id)
     rng = np.random.default_rng(seed)
     episodes: list[dict[str, np.ndarray]] = []

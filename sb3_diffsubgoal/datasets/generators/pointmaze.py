@@ -17,8 +17,12 @@ from tqdm.auto import tqdm
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
 from sb3_diffsubgoal.datasets.generators.common import provenance
+from sb3_diffsubgoal.envs import register_robotics_envs
 
-SUPPORTED_ENV_IDS = tuple(f"PointMaze_{maze}{reward}-v3" for maze in ("UMaze", "Medium", "Large") for reward in ("", "Dense"))
+SUPPORTED_ENV_IDS = (
+    *(f"PointMaze_{maze}{reward}-v3" for maze in ("UMaze", "Medium", "Large") for reward in ("", "Dense")),
+    "PointMaze_Ultra-v3",
+)
 GENERATOR_NAME = "pointmaze_waypoint_pd"
 DEFAULT_NOISE = 0.5
 KP = 10.0
@@ -184,9 +188,7 @@ def make_pointmaze_env(env_id: str, n_steps: int, maze_map: list[list] | None = 
     :param maze_map: Optional custom maze layout.
     :return: The env.
     """
-    import gymnasium_robotics
-
-    gym.register_envs(gymnasium_robotics)
+    register_robotics_envs()
     kwargs: dict[str, Any] = {"continuing_task": True, "reset_target": False, "max_episode_steps": n_steps + 10}
     if maze_map is not None:
         kwargs["maze_map"] = maze_map
