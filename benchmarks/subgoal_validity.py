@@ -1,0 +1,62 @@
+"""
+Check that a trained DiffSubgoal model proposes reachable subgoals in a maze: the fraction of subgoals that fall in
+free cells (not walls), and how far ahead of the state they are, over states of a dataset and random env goals.
+
+    python benchmarks/subgoal_validity.py --model diffsubgoal_quickstart/diffsubgoal_model.zip \
+        --dataset diffsubgoal_quickstart/PointMaze_UMaze-v3_dataset.npz --env PointMaze_UMaze-v3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch as th
+
+from sb3_diffsubgoal import DiffSubgoal
+from sb3_diffsubgoal.common.wrappers import make_goal_env
+from sb3_diffsubgoal.datasets import load_dataset
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", required=True)
+    parser.add_argument("--dataset", required=True)
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--n", type=int, default=500)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    env = make_goal_env(args.env, continuing_task=False)
+    model = DiffSubgoal.load(args.model)
+    dataset = load_dataset(args.dataset, env=env)
+    rng = np.random.default_rng(args.seed)
+    rows = rng.integers(0, dataset.n_states, size=args.n)
+    goals = np.array([env.reset(seed=int(seed))[0]["desired_goal"] for seed in rng.integers(0, 2**31, size=args.n)])
+    observation = {
+        "observation": dataset.observation[rows],
+        "achieved_goal": dataset.achieved_goal[rows],
+        "desired_goal": goals.astype(np.float32),
+    }
+    subgoals = model.predict_subgoal(observation)
+    maze = env.unwrapped.maze
+    in_free_cell = [maze.maze_map[i][j] == 0 for i, j in (maze.cell_xy_to_rowcol(xy) for xy in subgoals)]
+    ahead = np.linalg.norm(subgoals - dataset.achieved_goal[rows], axis=1)
+    to_goal = np.linalg.norm(goals - dataset.achieved_goal[rows], axis=1)
+    print(
+        json.dumps(
+            {
+                "env": args.env,
+                "n": args.n,
+                "subgoals_in_free_cells": float(np.mean(in_free_cell)),
+                "median_distance_state_to_subgoal": float(np.median(ahead)),
+                "median_distance_state_to_goal": float(np.median(to_goal)),
+            },
+            indent=1,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()
