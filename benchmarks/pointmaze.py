@@ -16,6 +16,7 @@ import time
 
 import torch as th
 from stable_baselines3 import SAC, HerReplayBuffer
+from stable_baselines3.common.monitor import Monitor
 
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.cli import evaluate_success
@@ -80,7 +81,7 @@ def main() -> None:
     os.makedirs(args.out_dir, exist_ok=True)
 
     env = make_goal_env(args.env, continuing_task=False)
-    eval_env = make_goal_env(args.env, continuing_task=False)
+    eval_env = Monitor(make_goal_env(args.env, continuing_task=False))
     eval_env.reset(seed=10_000 + args.seed)
     model = build_model(args, env)
 

@@ -74,6 +74,8 @@ def evaluate_success(model, env, n_episodes: int) -> float:
 def quickstart(args: argparse.Namespace) -> float:
     """Generate data, pretrain, train online, evaluate, save the model and a picture of the subgoal chain."""
     _set_threads()
+    from stable_baselines3.common.monitor import Monitor
+
     from sb3_diffsubgoal import DiffSubgoal
     from sb3_diffsubgoal.common.wrappers import make_goal_env
     from sb3_diffsubgoal.datasets import generate_dataset
@@ -110,7 +112,7 @@ def quickstart(args: argparse.Namespace) -> float:
     model.save(model_path)
 
     print(f"[3/4] Evaluating on {args.eval_episodes} episodes")
-    eval_env = make_goal_env(args.env, continuing_task=False)
+    eval_env = Monitor(make_goal_env(args.env, continuing_task=False))
     eval_env.reset(seed=args.seed + 10_000)
     success_rate = evaluate_success(model, eval_env, args.eval_episodes)
 
