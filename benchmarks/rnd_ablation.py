@@ -1,0 +1,61 @@
+"""
+Does the RND bonus help DiffSubgoal? A small, fixed configuration on PointMaze_UMaze-v3 (128x128 nets, 2k pretraining
+steps, 7k online steps), run for each rnd_coef and seed in one process; success over 50 episodes at 3k, 5k, 7k.
+
+    OMP_NUM_THREADS=1 python benchmarks/rnd_ablation.py --coefs 0 0.1 --seeds 0 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import torch as th
+from stable_baselines3.common.monitor import Monitor
+
+from sb3_diffsubgoal import DiffSubgoal
+from sb3_diffsubgoal.cli import evaluate_success
+from sb3_diffsubgoal.common.wrappers import make_goal_env
+from sb3_diffsubgoal.datasets import generate_dataset
+
+ENV_ID = "PointMaze_UMaze-v3"
+
+
+def run(rnd_coef: float, seed: int) -> list[dict[str, float]]:
+    env = make_goal_env(ENV_ID, continuing_task=False)
+    model = DiffSubgoal(
+        "MultiInputPolicy",
+        env,
+        offline_dataset=generate_dataset(ENV_ID, n_steps=50_000, seed=1000 + seed, progress_bar=False),
+        pretrain_steps=2000,
+        pretrain_batch_size=256,
+        value_net_arch=(128, 128),
+        subgoal_net_arch=(128, 128),
+        policy_kwargs=dict(net_arch=[128, 128]),
+        rnd_coef=rnd_coef,
+        seed=seed,
+    )
+    eval_env = Monitor(make_goal_env(ENV_ID, continuing_task=False))
+    eval_env.reset(seed=10_000 + seed)
+    curve, done = [], 0
+    for chunk in (3000, 2000, 2000):
+        model.learn(chunk, reset_num_timesteps=done == 0)
+        done += chunk
+        curve.append({"steps": done, "success_rate": evaluate_success(model, eval_env, 50)})
+        print(json.dumps({"rnd_coef": rnd_coef, "seed": seed, **curve[-1]}), flush=True)
+    return curve
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--coefs", type=float, nargs="+", default=[0.0, 0.1])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    for seed in args.seeds:
+        for coef in args.coefs:
+            run(coef, seed)
+
+
+if __name__ == "__main__":
+    main()
