@@ -8,6 +8,19 @@ from sb3_diffsubgoal.common.wrappers import make_goal_env
 
 ENV_ID = "PointMaze_UMaze-v3"
 EPISODE_STEPS = 50
+# Tiny DiffSubgoal settings for fast tests
+TINY = dict(
+    buffer_size=10_000,
+    policy_kwargs=dict(net_arch=[16]),
+    value_net_arch=(32,),
+    subgoal_net_arch=(32,),
+    pretrain_steps=100,
+    pretrain_batch_size=64,
+    batch_size=32,
+    n_subgoal_samples=4,
+    learning_starts=100,
+    seed=0,
+)
 
 
 def make_env():

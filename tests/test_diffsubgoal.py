@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import ENV_ID, EPISODE_STEPS, assert_same, make_env
+from helpers import ENV_ID, EPISODE_STEPS, TINY, assert_same, make_env
 from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -19,19 +19,6 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from sb3_diffsubgoal.common.buffers import DiffSubgoalHerReplayBuffer
 from sb3_diffsubgoal.datasets import DatasetError, ObservationDataset, generate_dataset
 from sb3_diffsubgoal.diffsubgoal import DiffSubgoal
-
-TINY = dict(
-    buffer_size=10_000,
-    policy_kwargs=dict(net_arch=[16]),
-    value_net_arch=(32,),
-    subgoal_net_arch=(32,),
-    pretrain_steps=100,
-    pretrain_batch_size=64,
-    batch_size=32,
-    n_subgoal_samples=4,
-    learning_starts=100,
-    seed=0,
-)
 
 
 def make_model(env, **kwargs) -> DiffSubgoal:

@@ -5,25 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-from helpers import ENV_ID, assert_same, make_env
+from helpers import ENV_ID, TINY, assert_same, make_env
 
 from sb3_diffsubgoal.datasets import generate_dataset
 from sb3_diffsubgoal.diffsubgoal import DiffSubgoal
 
-TINY = dict(
-    buffer_size=10_000,
-    policy_kwargs=dict(net_arch=[16]),
-    value_net_arch=(32,),
-    subgoal_net_arch=(32,),
-    pretrain_steps=100,
-    pretrain_batch_size=64,
-    batch_size=32,
-    n_subgoal_samples=4,
-    learning_starts=60,
-    subgoal_interval=3,
-    rnd_coef=0.1,
-    seed=0,
-)
+SETTINGS = {**TINY, "learning_starts": 60, "subgoal_interval": 3, "rnd_coef": 0.1}
 EXPECTED_PARAMETERS = {
     "policy",
     "actor.optimizer",
@@ -73,7 +60,7 @@ def rollout(model: DiffSubgoal, n_steps: int = 10, seed: int = 5):
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory):
     dataset = generate_dataset(ENV_ID, n_steps=2000, seed=0, progress_bar=False)
-    model = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=dataset, **TINY)
+    model = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=dataset, **SETTINGS)
     model.learn(150)
     path = tmp_path_factory.mktemp("model") / "diffsubgoal.zip"
     model.save(path)
