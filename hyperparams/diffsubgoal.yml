@@ -1,13 +1,21 @@
-# rl-zoo3 hyperparameters for DiffSubgoal (the zoo bridge `sb3-diffsubgoal train` is a later issue; these keys are
-# DiffSubgoal constructor arguments, so `DiffSubgoal("MultiInputPolicy", env, **section)` accepts them today).
-# CPU-sized: 2x256 networks, batch 256. The paper's sizes (3x512, batch 1024) need a GPU.
+# rl-zoo3 hyperparameters for DiffSubgoal: `sb3-diffsubgoal train --env PointMaze_UMaze-v3` (docs/rl_zoo.md).
+# Every key except the zoo's own (n_timesteps, env_kwargs, n_envs, ...) is a DiffSubgoal constructor argument.
+# CPU-sized: 2x256 networks, batch 256. The paper's sizes (3x512 value/SAC nets, batch 1024) need a GPU.
+# offline_dataset "generated:<env_id>?n_steps=<N>&seed=<S>" is generated once by the env's scripted generator and cached
+# in $SB3_DIFFSUBGOAL_CACHE (default ~/.cache/sb3_diffsubgoal)/datasets/; a file path or a local Minari id works too.
+# replay_buffer_class is spelled out so that `sb3-diffsubgoal enjoy` hands the env to DiffSubgoal.load.
+# VecNormalize (normalize: True) is not supported. AntMaze, SawyerReach and FrankaKitchen have no dataset generator
+# yet, so they have no section here: give them an offline_dataset file (e.g. converted with `sb3-diffsubgoal dataset
+# convert`) in your own -conf file.
+# This file is also shipped as sb3_diffsubgoal/hyperparams/diffsubgoal.yml; keep both copies identical.
 
 PointMaze_UMaze-v3:
   n_timesteps: !!float 3e4
   policy: MultiInputPolicy
   env_kwargs:
     continuing_task: False
-  offline_dataset: datasets/PointMaze_UMaze-v3_200000.npz   # sb3-diffsubgoal dataset generate PointMaze_UMaze-v3 -o ...
+  offline_dataset: "generated:PointMaze_UMaze-v3?n_steps=200000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
   subgoal_steps: 25
   pretrain_steps: 10000
   pretrain_batch_size: 256
@@ -22,9 +30,71 @@ PointMaze_Medium-v3:
   policy: MultiInputPolicy
   env_kwargs:
     continuing_task: False
-  offline_dataset: datasets/PointMaze_Medium-v3_200000.npz
+  offline_dataset: "generated:PointMaze_Medium-v3?n_steps=200000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
   subgoal_steps: 25
   pretrain_steps: 10000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+PointMaze_Large-v3:
+  n_timesteps: !!float 3e5
+  policy: MultiInputPolicy
+  env_kwargs:
+    continuing_task: False
+  offline_dataset: "generated:PointMaze_Large-v3?n_steps=500000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 25
+  pretrain_steps: 20000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Registered by sb3_diffsubgoal.envs (12 x 16 cells, 1000-step episodes)
+PointMaze_Ultra-v3:
+  n_timesteps: !!float 1e6
+  policy: MultiInputPolicy
+  env_kwargs:
+    continuing_task: False
+  offline_dataset: "generated:PointMaze_Ultra-v3?n_steps=1000000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 25
+  pretrain_steps: 50000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+FetchReach-v4:
+  n_timesteps: !!float 2e4
+  policy: MultiInputPolicy
+  offline_dataset: "generated:FetchReach-v4?n_steps=100000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 15
+  pretrain_steps: 5000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+FetchPickAndPlace-v4:
+  n_timesteps: !!float 1e6
+  policy: MultiInputPolicy
+  offline_dataset: "generated:FetchPickAndPlace-v4?n_steps=500000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 15
+  pretrain_steps: 20000
   pretrain_batch_size: 256
   value_net_arch: [256, 256]
   subgoal_net_arch: [256, 256]

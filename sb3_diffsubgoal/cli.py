@@ -1,4 +1,5 @@
-"""The ``sb3-diffsubgoal`` command: ``quickstart`` and ``dataset generate | inspect``."""
+"""The ``sb3-diffsubgoal`` command: ``quickstart``, ``dataset generate | inspect | ...`` and the rl-zoo3 bridge
+``train | enjoy | optimize`` (:mod:`sb3_diffsubgoal.zoo`)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,12 @@ QUICKSTART_DEFAULTS = {
     "subgoal_steps": 25,
     "net_width": 256,
     "eval_episodes": 50,
+}
+
+ZOO_COMMANDS = {
+    "train": "rl-zoo3 train with DiffSubgoal and the packaged hyperparameters (rl-zoo3 options follow)",
+    "enjoy": "rl-zoo3 enjoy: run a model trained with 'train' (rl-zoo3 options follow)",
+    "optimize": "rl-zoo3 Optuna tuning (train -optimize; --storage/--study-name share a study)",
 }
 
 
@@ -267,11 +274,21 @@ def build_parser() -> argparse.ArgumentParser:
     corrupt.add_argument("--seed", type=int, default=0)
     corrupt.add_argument("--output", "-o", required=True, help="output .npz path")
     corrupt.set_defaults(func=dataset_corrupt)
+
+    # rl-zoo3 bridge: main() forwards everything after the command to sb3_diffsubgoal.zoo.main (listed here for --help)
+    for command, text in ZOO_COMMANDS.items():
+        commands.add_parser(command, help=text, add_help=False)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    args = build_parser().parse_args(argv)
+    arguments = list(sys.argv[1:] if argv is None else argv)
+    if arguments and arguments[0] in ZOO_COMMANDS:
+        from sb3_diffsubgoal.zoo import main as zoo_main  # imports rl_zoo3: only for these commands
+
+        zoo_main(arguments)
+        return
+    args = build_parser().parse_args(arguments)
     args.func(args)
 
 

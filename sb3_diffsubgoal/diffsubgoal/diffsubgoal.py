@@ -24,6 +24,7 @@ from sb3_diffsubgoal.common.rnd import RND
 from sb3_diffsubgoal.common.utils import linear_schedule_value
 from sb3_diffsubgoal.common.wrappers import VecSuccessInfoWrapper
 from sb3_diffsubgoal.datasets import DatasetError, ObservationDataset, load_dataset
+from sb3_diffsubgoal.datasets.cache import is_generated_source, parse_dataset_source, resolve_dataset_source
 from sb3_diffsubgoal.datasets.loaders import find_minari_dataset
 from sb3_diffsubgoal.diffsubgoal.losses import guidance_critic_loss, guided_actor_loss, intrinsic_reward
 from sb3_diffsubgoal.diffsubgoal.policies import DiffSubgoalPolicy, MultiInputPolicy
@@ -75,8 +76,9 @@ class DiffSubgoal(SAC):
     :param verbose: Verbosity level: 0 no output, 1 info, 2 debug
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run
-    :param offline_dataset: Observation-only data: a path accepted by ``load_dataset`` or an ``ObservationDataset``;
-        None to learn V and the subgoal policy from online episodes only
+    :param offline_dataset: Observation-only data: a path or local Minari id accepted by ``load_dataset``, an
+        ``ObservationDataset``, or ``"generated:<env_id>?n_steps=<N>&seed=<S>"`` (made by ``generate_dataset`` on the
+        first ``learn`` and cached); None to learn V and the subgoal policy from online episodes only
     :param subgoal_steps: Subgoal horizon k: subgoals are the states ~k steps ahead (paper: 25, 50 for
         AntMaze-Ultra, 15 for Fetch and Sawyer); also the scale of the HER offsets
     :param subgoal_interval: Env steps between two subgoal proposals (the reference re-plans every step: 1);
@@ -230,6 +232,12 @@ class DiffSubgoal(SAC):
     # ------------------------------------------------------------------ set-up
     def _check_arguments(self) -> None:
         """Reject bad hyperparameters and unusable inputs before anything is built or trained."""
+        self._check_hyperparameters()
+        self._check_goal_space()
+        self._configure_replay_buffer()
+        self._check_offline_dataset()
+
+    def _check_hyperparameters(self) -> None:
         positive_ints = {
             "subgoal_steps": self.subgoal_steps,
             "subgoal_interval": self.subgoal_interval,
@@ -258,6 +266,8 @@ class DiffSubgoal(SAC):
             raise ValueError(f"subgoal_learning_rate must be > 0, got {self.subgoal_learning_rate!r}")
         if self.goal_threshold is not None and not self.goal_threshold > 0:
             raise ValueError(f"goal_threshold must be > 0 or None, got {self.goal_threshold!r}")
+
+    def _check_goal_space(self) -> None:
         space = self.observation_space
         if not isinstance(space, spaces.Dict) or not {"observation", "achieved_goal", "desired_goal"} <= set(space.spaces):
             raise ValueError(
@@ -269,6 +279,9 @@ class DiffSubgoal(SAC):
                 f"achieved_goal {space['achieved_goal'].shape} and desired_goal {space['desired_goal'].shape} "
                 "must have the same shape"
             )
+
+    def _configure_replay_buffer(self) -> None:
+        """DiffSubgoal's buffer defaults (HER with exponential offsets of scale k, 0/-1 rewards); user kwargs win."""
         if self.replay_buffer_class is None:
             self.replay_buffer_class = DiffSubgoalHerReplayBuffer
         if not issubclass(self.replay_buffer_class, DiffSubgoalHerReplayBuffer):
@@ -285,8 +298,13 @@ class DiffSubgoal(SAC):
             "store_online_trajectories": self.online_subgoal_training,
             **self.replay_buffer_kwargs,
         }
+
+    def _check_offline_dataset(self) -> None:
+        """Cheap checks now (dims of an in-memory dataset, the file exists); the file is validated at learn()."""
         if isinstance(self.offline_dataset, ObservationDataset):
-            self.offline_dataset.check_compatible(space)
+            self.offline_dataset.check_compatible(self.observation_space)
+        elif isinstance(self.offline_dataset, str) and is_generated_source(self.offline_dataset):
+            parse_dataset_source(self.offline_dataset)  # generated (and cached) at the first learn()
         elif self.offline_dataset is not None:
             self.offline_dataset = os.fspath(self.offline_dataset)
             if not os.path.exists(self.offline_dataset) and not self._is_local_minari_id(self.offline_dataset):
@@ -310,16 +328,18 @@ class DiffSubgoal(SAC):
         return vec_env
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        # EvalCallback reads success from info["is_success"]: give its eval env the same success adapter.
-        callback = super()._init_callback(callback, progress_bar)
+        # EvalCallback reads success from info["is_success"]: give its eval env the same success adapter as the
+        # training env (before SB3 compares the two env types).
         pending = [callback]
         while pending:
             current = pending.pop()
-            if isinstance(current, CallbackList):
+            if isinstance(current, list):
+                pending.extend(current)
+            elif isinstance(current, CallbackList):
                 pending.extend(current.callbacks)
             elif isinstance(current, EvalCallback) and not is_vecenv_wrapped(current.eval_env, VecSuccessInfoWrapper):
                 current.eval_env = VecSuccessInfoWrapper(current.eval_env)
-        return callback
+        return super()._init_callback(callback, progress_bar)
 
     def _setup_model(self) -> None:
         # A model loaded without env (predict only) gets its replay buffer when an env is set and learn() starts.
@@ -417,7 +437,10 @@ class DiffSubgoal(SAC):
             dataset = self.offline_dataset
             dataset.check_compatible(self.observation_space)
         else:
-            dataset = load_dataset(self.offline_dataset, env=self.observation_space)
+            source = self.offline_dataset
+            if is_generated_source(source):
+                source = resolve_dataset_source(source)
+            dataset = load_dataset(source, env=self.observation_space)
         self.replay_buffer.add_trajectories(dataset)
         if self.verbose >= 1:
             print(f"Offline dataset: {dataset.n_episodes} trajectories, {dataset.n_states} states")
