@@ -62,7 +62,7 @@ def table_env(env: str, algos: dict[str, list[dict]]) -> str:
         f"### {env}",
         "",
         "| algorithm | seeds | success at each eval (mean over seeds) | final success per seed | "
-        "online s / env step | pretraining s |",
+        "online time per env step | pretraining s |",
         "|---|---|---|---|---|---|",
     ]
     for algo, runs in sorted(algos.items()):
