@@ -49,7 +49,7 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str) -> str:
     axis.set_xlabel("online env steps")
     axis.set_ylabel("success rate (50 eval episodes)")
     axis.set_ylim(-0.02, 1.02)
-    axis.set_title(env)
+    axis.set_title(f"{env} (lines: mean, shaded: min-max over seeds)", fontsize=10)
     axis.grid(alpha=0.3)
     axis.legend(loc="lower right")
     figure.tight_layout()
