@@ -21,7 +21,8 @@ from stable_baselines3.common.monitor import Monitor
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.cli import evaluate_success
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import generate_dataset, load_dataset
+from sb3_diffsubgoal.datasets import load_dataset
+from sb3_diffsubgoal.datasets.cache import cached_dataset_path
 
 
 def build_model(args: argparse.Namespace, env):
@@ -41,9 +42,7 @@ def build_model(args: argparse.Namespace, env):
             replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
             **common,
         )
-    dataset_path = os.path.join(args.out_dir, f"{args.env}_{args.dataset_steps}_seed{args.seed}.npz")
-    if not os.path.exists(dataset_path):
-        generate_dataset(args.env, n_steps=args.dataset_steps, seed=1000 + args.seed, progress_bar=False).save(dataset_path)
+    dataset_path = cached_dataset_path(args.env, args.dataset_steps, seed=1000 + args.seed, cache_dir=args.out_dir)
     return DiffSubgoal(
         "MultiInputPolicy",
         env,
