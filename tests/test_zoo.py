@@ -12,6 +12,7 @@ import os
 import shutil
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -315,12 +316,29 @@ def test_every_packaged_section_builds_a_model(cache_dir):
         env.close()
 
 
-def test_optimize_two_processes_share_one_sqlite_study(cache_dir, tmp_path):
+POSTGRES_URL_VAR = "SB3_DIFFSUBGOAL_POSTGRES_URL"  # set by .ci/run, which starts a throwaway server
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def optuna_storage(request, tmp_path):
+    """An Optuna storage URL: a fresh sqlite file, or the PostgreSQL server that ``.ci/run`` starts on loopback."""
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'study.db'}"
+    url = os.environ.get(POSTGRES_URL_VAR)
+    if url is None:
+        if os.environ.get("SB3_DIFFSUBGOAL_REQUIRE_POSTGRES") == "1":
+            pytest.fail(f"{POSTGRES_URL_VAR} is not set but SB3_DIFFSUBGOAL_REQUIRE_POSTGRES=1")
+        pytest.skip(f"no PostgreSQL server: set {POSTGRES_URL_VAR} (bash .ci/run starts one)")
+    return url
+
+
+def test_optimize_two_processes_share_one_study(cache_dir, tmp_path, optuna_storage):
     config = write_yaml(tmp_path / "tiny.yml", TINY_SECTION)
-    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    study_name = f"two-workers-{uuid.uuid4().hex[:8]}"  # unique, so a long-lived server never mixes runs
     command = [sys.executable, "-m", "sb3_diffsubgoal.zoo", "optimize", "--env", ENV_ID, "-conf", config]
-    command += ["-f", str(tmp_path / "logs"), "-n", "300", "--n-trials", "2", "--storage", storage, "--study-name", "s"]
-    command += ["--sampler", "random", "--pruner", "none", "--n-evaluations", "1", "--eval-episodes", "2", "--no-optim-plots"]
+    command += ["-f", str(tmp_path / "logs"), "-n", "300", "--n-trials", "2", "--storage", optuna_storage]
+    command += ["--study-name", study_name, "--sampler", "random", "--pruner", "none", "--n-evaluations", "1"]
+    command += ["--eval-episodes", "2", "--no-optim-plots"]
     # Random-sampler seeds whose first trials include a feasible configuration each (the report needs a best trial)
     workers = [
         subprocess.Popen([*command, "--seed", seed], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -329,7 +347,9 @@ def test_optimize_two_processes_share_one_sqlite_study(cache_dir, tmp_path):
     outputs = [worker.communicate(timeout=300)[0] for worker in workers]
     for worker, output in zip(workers, outputs, strict=True):
         assert worker.returncode == 0, output[-3000:]
-    trials = optuna.load_study(study_name="s", storage=storage).trials
+    summaries = optuna.get_all_study_summaries(storage=optuna_storage)
+    assert [summary.study_name for summary in summaries if summary.study_name == study_name] == [study_name]
+    trials = optuna.load_study(study_name=study_name, storage=optuna_storage).trials  # each worker ran 2 of the 4
     finished = [trial for trial in trials if trial.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)]
     assert len(trials) == len(finished) == 4
     assert any(trial.state == optuna.trial.TrialState.COMPLETE for trial in trials)
