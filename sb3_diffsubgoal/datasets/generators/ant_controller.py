@@ -251,7 +251,7 @@ def train_ant_controller(
         )
     else:
         model = SAC.load(latest, env=env, device=device)
-        buffer = latest.with_name(latest.name.replace("ant_controller_", "ant_controller_replay_buffer_").replace(".zip", ".pkl"))
+        buffer = latest.with_name(latest.stem.replace("ant_controller_", "ant_controller_replay_buffer_") + ".pkl")
         if buffer.exists():
             model.load_replay_buffer(buffer)
         if verbose:
@@ -280,7 +280,8 @@ def export_controller_weights(model: Any, path: str | Path = WEIGHTS_FILE, **met
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     actor = model.policy.actor
-    meta = {"net_arch": list(actor.net_arch), "obs_dim": CONTROLLER_OBS_DIM, "action_dim": int(model.action_space.shape[0]), **metadata}
+    action_dim = int(model.action_space.shape[0])
+    meta = {"net_arch": list(actor.net_arch), "obs_dim": CONTROLLER_OBS_DIM, "action_dim": action_dim, **metadata}
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as archive:
         for name, obj in (("actor.pt", {k: v.cpu() for k, v in actor.state_dict().items()}), ("meta.pt", meta)):
             buffer = io.BytesIO()
@@ -310,7 +311,8 @@ class AntWaypointController:
                 state = th.load(io.BytesIO(archive.read("actor.pt")), weights_only=True)
                 self.metadata = th.load(io.BytesIO(archive.read("meta.pt")), weights_only=True)
         except (KeyError, zipfile.BadZipFile) as error:
-            raise ValueError(f"{path} is not an ant controller weights zip (expected actor.pt and meta.pt): {error}") from error
+            message = f"{path} is not an ant controller weights zip (expected actor.pt and meta.pt): {error}"
+            raise ValueError(message) from error
         layers: list[th.nn.Module] = []
         last = self.metadata["obs_dim"]
         for width in self.metadata["net_arch"]:
