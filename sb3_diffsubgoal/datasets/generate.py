@@ -9,8 +9,12 @@ from typing import Any
 from sb3_diffsubgoal.datasets.format import ObservationDataset
 from sb3_diffsubgoal.datasets.generators.fetch import SUPPORTED_ENV_IDS as FETCH_ENV_IDS
 from sb3_diffsubgoal.datasets.generators.fetch import generate_fetch
+from sb3_diffsubgoal.datasets.generators.kitchen import SUPPORTED_ENV_IDS as KITCHEN_ENV_IDS
+from sb3_diffsubgoal.datasets.generators.kitchen import generate_kitchen
 from sb3_diffsubgoal.datasets.generators.pointmaze import SUPPORTED_ENV_IDS as POINTMAZE_ENV_IDS
 from sb3_diffsubgoal.datasets.generators.pointmaze import generate_pointmaze
+from sb3_diffsubgoal.datasets.generators.sawyer import SUPPORTED_ENV_IDS as SAWYER_ENV_IDS
+from sb3_diffsubgoal.datasets.generators.sawyer import generate_sawyer
 
 
 @dataclass(frozen=True)
@@ -107,3 +111,5 @@ def generate_dataset(
 
 register_generator("pointmaze", "PointMaze_", generate_pointmaze, POINTMAZE_ENV_IDS)
 register_generator("fetch", "Fetch", generate_fetch, FETCH_ENV_IDS)
+register_generator("sawyer", "SawyerReach", generate_sawyer, SAWYER_ENV_IDS)
+register_generator("kitchen", "FrankaKitchenGoal", generate_kitchen, KITCHEN_ENV_IDS)

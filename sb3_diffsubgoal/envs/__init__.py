@@ -1,4 +1,7 @@
-"""Env registrations the paper needs that gymnasium-robotics lacks: the "ultra" mazes (twice the size of Large)."""
+"""
+Env registrations the paper needs that gymnasium-robotics lacks: the "ultra" mazes (twice the size of Large),
+SawyerReach (``envs.sawyer``) and a Box-goal FrankaKitchen (``envs.kitchen``).
+"""
 
 from __future__ import annotations
 
@@ -40,8 +43,13 @@ def register_envs() -> None:
 
 
 def register_robotics_envs() -> None:
-    """Register gymnasium-robotics envs (gymnasium 1.x does not do it on import) and this package's ultra mazes."""
+    """Register gymnasium-robotics envs (gymnasium 1.x does not do it on import) and this package's envs."""
     import gymnasium_robotics
+
+    from sb3_diffsubgoal.envs.kitchen import register_kitchen_env
+    from sb3_diffsubgoal.envs.sawyer import register_sawyer_env
 
     gym.register_envs(gymnasium_robotics)
     register_envs()
+    register_sawyer_env()
+    register_kitchen_env()

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-from tqdm.auto import tqdm
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
-from sb3_diffsubgoal.datasets.generators.common import provenance
+from sb3_diffsubgoal.datasets.generators.common import collect_scripted_episodes, provenance
 from sb3_diffsubgoal.envs import register_robotics_envs
 
 REACH_ENV_IDS = ("FetchReach-v4",)
@@ -99,30 +98,17 @@ def generate_fetch(
     register_robotics_envs()
     env = gym.make(env_id)
     rng = np.random.default_rng(seed)
-    episodes: list[dict[str, np.ndarray]] = []
-    collected = 0
-    with tqdm(total=n_steps, disable=not progress_bar, desc=f"{env_id} data", unit="step") as progress:
-        while collected < n_steps:
-            obs, _ = env.reset(seed=int(rng.integers(2**31)))
-            if env_id in REACH_ENV_IDS:
-                script: ReachScript | PickAndPlaceScript = ReachScript(rng, obs["achieved_goal"].copy())
-            else:
-                script = PickAndPlaceScript(rng, obs["desired_goal"].copy(), fumble_prob)
-            observations, goals, actions = [obs["observation"]], [obs["achieved_goal"]], []
-            done = False
-            while not done and collected < n_steps:
-                action = script.act(obs["observation"], noise * rng.standard_normal(4))
-                obs, _, terminated, truncated, _ = env.step(action)
-                observations.append(obs["observation"])
-                goals.append(obs["achieved_goal"])
-                actions.append(action)
-                collected += 1
-                done = terminated or truncated
-            episode = {"observation": np.array(observations), "achieved_goal": np.array(goals)}
-            if keep_actions:
-                episode["actions"] = np.array(actions)
-            episodes.append(episode)
-            progress.update(len(actions))
-    env.close()
+
+    def new_script(obs: dict[str, np.ndarray]) -> ReachScript | PickAndPlaceScript:
+        if env_id in REACH_ENV_IDS:
+            return ReachScript(rng, obs["achieved_goal"].copy())
+        return PickAndPlaceScript(rng, obs["desired_goal"].copy(), fumble_prob)
+
+    try:
+        episodes = collect_scripted_episodes(
+            env, new_script, n_steps, rng, noise, keep_actions, progress_bar, desc=f"{env_id} data"
+        )
+    finally:
+        env.close()
     metadata = provenance(env_id, "fetch-scripted-noisy", n_steps, seed, noise, fumble_prob=fumble_prob)
     return ObservationDataset.from_episodes(episodes, metadata=metadata)
