@@ -50,7 +50,7 @@ def test_sawyer_reward_is_vectorised_and_matches_success(sawyer):
     assert np.array_equal(sawyer.unwrapped.compute_reward(achieved, goal, [{}] * 4), [0.0, 0.0, -1.0, -1.0])
     obs, _ = sawyer.reset(seed=1)
     for _ in range(100):  # proportional control reaches the target
-        obs, reward, _, truncated, info = sawyer.step(np.clip(20 * (obs["desired_goal"] - obs["achieved_goal"]), -1, 1))
+        obs, reward, _, _, info = sawyer.step(np.clip(20 * (obs["desired_goal"] - obs["achieved_goal"]), -1, 1))
         if info["success"]:
             break
     assert info["is_success"] and reward == 0.0
@@ -61,7 +61,8 @@ def test_sawyer_generator_wanders_around_the_goal_box():
     assert (dataset.observation_dim, dataset.goal_dim, dataset.n_transitions) == (3, 3, 1000)
     assert np.all(dataset.episode_lengths == 101) and dataset.metadata["metaworld_version"] == "3.0.0"
     low, high = dataset.achieved_goal.min(axis=0), dataset.achieved_goal.max(axis=0)
-    assert np.all(low <= [-0.1, 0.8, 0.05] + np.array([0.05, 0.0, 0.05])) and np.all(high >= [0.05, 0.85, 0.2])
+    # the data reaches into the goal box x [-0.1, 0.1], y [0.8, 0.9], z [0.05, 0.3] from all sides
+    assert np.all(low <= np.array([-0.05, 0.8, 0.1])) and np.all(high >= np.array([0.05, 0.85, 0.2]))
     again = generate_dataset("SawyerReach-v0", n_steps=1000, seed=0, progress_bar=False)
     assert np.array_equal(dataset.observation, again.observation)
 
@@ -116,6 +117,12 @@ def test_diffsubgoal_and_sac_her_train_on_the_new_envs(env_id):
     assert model.num_timesteps == 150 and model._pretrained
     subgoal = model.predict_subgoal(env.reset(seed=0)[0])
     assert subgoal.shape == env.observation_space["achieved_goal"].shape
-    SAC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, learning_starts=50, batch_size=32,
-        policy_kwargs=dict(net_arch=[16])).learn(100)
+    SAC(
+        "MultiInputPolicy",
+        env,
+        replay_buffer_class=HerReplayBuffer,
+        learning_starts=50,
+        batch_size=32,
+        policy_kwargs=dict(net_arch=[16]),
+    ).learn(100)
     env.close()
