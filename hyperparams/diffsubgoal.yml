@@ -4,9 +4,7 @@
 # offline_dataset "generated:<env_id>?n_steps=<N>&seed=<S>" is generated once by the env's scripted generator and cached
 # in $SB3_DIFFSUBGOAL_CACHE (default ~/.cache/sb3_diffsubgoal)/datasets/; a file path or a local Minari id works too.
 # replay_buffer_class is spelled out so that `sb3-diffsubgoal enjoy` hands the env to DiffSubgoal.load.
-# VecNormalize (normalize: True) is not supported. AntMaze, SawyerReach and FrankaKitchen have no dataset generator
-# yet, so they have no section here: give them an offline_dataset file (e.g. converted with `sb3-diffsubgoal dataset
-# convert`) in your own -conf file.
+# VecNormalize (normalize: True) is not supported. SawyerReach-v0 needs `pip install "sb3-diffsubgoal[metaworld]"`.
 # This file is also shipped as sb3_diffsubgoal/hyperparams/diffsubgoal.yml; keep both copies identical.
 
 PointMaze_UMaze-v3:
@@ -94,6 +92,37 @@ FetchPickAndPlace-v4:
   offline_dataset: "generated:FetchPickAndPlace-v4?n_steps=500000&seed=0"
   replay_buffer_class: DiffSubgoalHerReplayBuffer
   subgoal_steps: 15
+  pretrain_steps: 20000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Registered by sb3_diffsubgoal.envs: metaworld reach-v3 with 3-D observation = achieved goal (tool-centre point)
+SawyerReach-v0:
+  n_timesteps: !!float 2e4
+  policy: MultiInputPolicy
+  offline_dataset: "generated:SawyerReach-v0?n_steps=100000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 15
+  pretrain_steps: 5000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Registered by sb3_diffsubgoal.envs: FrankaKitchen-v1 with Box goals over microwave, kettle, light switch and slide
+# cabinet (reward = number of tasks done, success = all four); the CALVIN stand-in. The generator runs ~190 steps/s.
+FrankaKitchenGoal-v1:
+  n_timesteps: !!float 3e5
+  policy: MultiInputPolicy
+  offline_dataset: "generated:FrankaKitchenGoal-v1?n_steps=100000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 25
   pretrain_steps: 20000
   pretrain_batch_size: 256
   value_net_arch: [256, 256]

@@ -275,7 +275,7 @@ def test_continue_training_reloads_the_replay_buffer(trained, capsys):
     assert model.replay_buffer.size() >= 300  # the first run's transitions too
 
 
-def test_every_packaged_section_builds_a_model(cache_dir):
+def test_every_packaged_section_trains_briefly(cache_dir):
     from sb3_diffsubgoal import zoo
 
     with open(zoo.default_config_path()) as file:
@@ -287,11 +287,13 @@ def test_every_packaged_section_builds_a_model(cache_dir):
         "PointMaze_Ultra-v3",
         "FetchReach-v4",
         "FetchPickAndPlace-v4",
+        "SawyerReach-v0",
+        "FrankaKitchenGoal-v1",
     }
     names = {"dict": dict, "DiffSubgoalHerReplayBuffer": DiffSubgoalHerReplayBuffer}
     for env_id, section in sections.items():
         assert section["policy"] == "MultiInputPolicy" and section["n_timesteps"] > 0
-        assert section["subgoal_steps"] == (15 if env_id.startswith("Fetch") else 25)
+        assert section["subgoal_steps"] == (15 if env_id.startswith(("Fetch", "Sawyer")) else 25)
         assert section["pretrain_batch_size"] == 256 and section["learning_starts"] == 1000
         assert section["value_net_arch"] == section["subgoal_net_arch"] == [256, 256]
         assert eval(section["policy_kwargs"], names) == {"net_arch": [256, 256]}
@@ -305,14 +307,13 @@ def test_every_packaged_section_builds_a_model(cache_dir):
             for key, value in kwargs.items()
         }
         kwargs.update(tiny_overrides(), offline_dataset=dataset_source(env_id, 500, seed))  # small data, same generator
-        episode_steps = {"max_episode_steps": 50} if env_id == ENV_ID else {}
-        env = make_goal_env(env_id, **section.get("env_kwargs", {}), **episode_steps)
+        # every section trains briefly: short episodes so that HER can sample after learning_starts=100
+        env = make_goal_env(env_id, **section.get("env_kwargs", {}), max_episode_steps=50)
         model = DiffSubgoal(section["policy"], env, seed=0, **kwargs)
         assert model.subgoal_steps == section["subgoal_steps"]
         assert model.replay_buffer_class is DiffSubgoalHerReplayBuffer
-        if env_id == ENV_ID:
-            model.learn(200)
-            assert model.num_timesteps == 200 and model._pretrained
+        model.learn(150)
+        assert model.num_timesteps == 150 and model._pretrained
         env.close()
 
 
