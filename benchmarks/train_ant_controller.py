@@ -15,6 +15,8 @@ import torch as th
 
 from sb3_diffsubgoal.datasets.generators.ant_controller import (
     WEIGHTS_FILE,
+    AntWaypointController,
+    evaluate_waypoint_following,
     export_controller_weights,
     latest_checkpoint,
     train_ant_controller,
@@ -30,6 +32,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--export-only", action="store_true", help="only export the latest checkpoint's actor")
     parser.add_argument("--output", default=str(WEIGHTS_FILE), help="exported weights zip")
+    parser.add_argument("--eval-waypoints", type=int, default=200, help="waypoint trials of the exported controller")
     args = parser.parse_args()
     th.set_num_threads(1)
     if args.export_only:
@@ -44,7 +47,9 @@ def main() -> None:
     else:
         model = train_ant_controller(args.steps, args.dir, args.checkpoint_freq, seed=args.seed, device=args.device)
     out = export_controller_weights(model, args.output, training_steps=int(model.num_timesteps))
-    print(f"exported the actor after {model.num_timesteps} steps to {out}")
+    metrics = evaluate_waypoint_following(AntWaypointController(out), n_waypoints=args.eval_waypoints)
+    out = export_controller_weights(model, args.output, training_steps=int(model.num_timesteps), **metrics)
+    print(f"exported the actor after {model.num_timesteps} steps to {out}; waypoint following: {metrics}")
 
 
 if __name__ == "__main__":

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
+from sb3_diffsubgoal.datasets.generators.antmaze import SUPPORTED_ENV_IDS as ANTMAZE_ENV_IDS
+from sb3_diffsubgoal.datasets.generators.antmaze import generate_antmaze
 from sb3_diffsubgoal.datasets.generators.fetch import SUPPORTED_ENV_IDS as FETCH_ENV_IDS
 from sb3_diffsubgoal.datasets.generators.fetch import generate_fetch
 from sb3_diffsubgoal.datasets.generators.kitchen import SUPPORTED_ENV_IDS as KITCHEN_ENV_IDS
@@ -113,3 +115,4 @@ register_generator("pointmaze", "PointMaze_", generate_pointmaze, POINTMAZE_ENV_
 register_generator("fetch", "Fetch", generate_fetch, FETCH_ENV_IDS)
 register_generator("sawyer", "SawyerReach", generate_sawyer, SAWYER_ENV_IDS)
 register_generator("kitchen", "FrankaKitchenGoal", generate_kitchen, KITCHEN_ENV_IDS)
+register_generator("antmaze", "AntMaze_", generate_antmaze, ANTMAZE_ENV_IDS)

@@ -335,3 +335,37 @@ class AntWaypointController:
         """
         obs = th.as_tensor(controller_observation(ant_obs, xy, waypoint))
         return th.tanh(self.mean(self.latent(obs))).numpy().astype(np.float64)
+
+
+def evaluate_waypoint_following(
+    controller: AntWaypointController, n_waypoints: int = 100, time_limit: int = 200, seed: int = 0
+) -> dict[str, float]:
+    """
+    Waypoint-following success of a controller in :class:`AntWaypointEnv`: each trial resets the ant and asks it to
+    reach one waypoint 1-4 m away in a random direction within ``time_limit`` steps (10 s at 200), without flipping.
+
+    :param controller: The controller.
+    :param n_waypoints: Number of trials.
+    :param time_limit: Steps allowed per waypoint.
+    :param seed: Seed of the trials.
+    :return: ``success_rate``, ``flip_rate`` and ``mean_steps`` (of the successful trials).
+    """
+    env = AntWaypointEnv(episode_steps=time_limit)
+    successes, flips, steps = 0, 0, []
+    for trial in range(n_waypoints):
+        env.reset(seed=seed + trial)
+        for step in range(1, time_limit + 1):
+            _, _, _, _, info = env.step(controller.action(env._ant_obs, env._xy, env._waypoint))
+            if info["arrived"]:
+                successes += 1
+                steps.append(step)
+                break
+            if is_flipped(env._ant_obs):
+                flips += 1
+                break
+    env.close()
+    return {
+        "success_rate": successes / n_waypoints,
+        "flip_rate": flips / n_waypoints,
+        "mean_steps": float(np.mean(steps)) if steps else float("nan"),
+    }

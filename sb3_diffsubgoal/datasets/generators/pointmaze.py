@@ -160,7 +160,7 @@ def pd_action(waypoint: np.ndarray, xy: np.ndarray, velocity: np.ndarray, noise:
     return np.clip(KP * (waypoint - xy) - KD * velocity + noise, -1.0, 1.0)
 
 
-def _sample_target(
+def sample_target(
     planner: MazePlanner, rng: np.random.Generator, current: tuple[int, int]
 ) -> tuple[np.ndarray, tuple[int, int]]:
     """
@@ -221,13 +221,13 @@ def run_controller(
     observations[0], achieved_goals[0] = obs["observation"], obs["achieved_goal"]
     action_noise = noise * rng.standard_normal(actions.shape)
     xy = obs["observation"][:2]
-    target_xy, target_cell = _sample_target(planner, rng, planner.cell_of(xy[0], xy[1]))
+    target_xy, target_cell = sample_target(planner, rng, planner.cell_of(xy[0], xy[1]))
     with tqdm(total=n_steps, disable=not progress_bar, desc="PointMaze data", unit="step") as progress:
         for t in range(n_steps):
             state = observations[t]
             xy = state[:2]
             if (xy[0] - target_xy[0]) ** 2 + (xy[1] - target_xy[1]) ** 2 <= ARRIVAL_RADIUS**2:
-                target_xy, target_cell = _sample_target(planner, rng, planner.cell_of(xy[0], xy[1]))
+                target_xy, target_cell = sample_target(planner, rng, planner.cell_of(xy[0], xy[1]))
             actions[t] = pd_action(planner.waypoint(xy, target_xy, target_cell), xy, state[2:4], action_noise[t])
             obs, *_ = env.step(actions[t])
             observations[t + 1], achieved_goals[t + 1] = obs["observation"], obs["achieved_goal"]
