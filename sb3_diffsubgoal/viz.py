@@ -58,22 +58,35 @@ def draw_maze(ax: Axes, maze_map: list[list], scaling: float = 1.0) -> None:
 
 
 @functools.cache
-def _maze_layout(env_id: str) -> tuple[list[list], float]:
+def _maze_layout(env_id: str) -> tuple[list[list], float] | None:
     """
     Read the maze layout and cell size of a gymnasium-robotics maze env (cached per env id).
 
-    :param env_id: A maze env id, e.g. ``"PointMaze_Medium-v3"``.
-    :return: ``(maze_map, maze_size_scaling)``.
+    :param env_id: An env id, e.g. ``"PointMaze_Medium-v3"``.
+    :return: ``(maze_map, maze_size_scaling)``, or None when the env is not a maze.
     """
     import gymnasium as gym
 
     register_robotics_envs()
     env = gym.make(env_id)
     try:
-        maze = env.unwrapped.maze
-        return copy.deepcopy(maze.maze_map), float(maze.maze_size_scaling)
+        maze = getattr(env.unwrapped, "maze", None)
+        return None if maze is None else (copy.deepcopy(maze.maze_map), float(maze.maze_size_scaling))
     finally:
         env.close()
+
+
+def _require_maze(env_id: str) -> tuple[list[list], float]:
+    """
+    The maze layout of an env that must be a maze.
+
+    :param env_id: Maze env id.
+    :return: ``(maze_map, maze_size_scaling)``.
+    """
+    layout = _maze_layout(env_id)
+    if layout is None:
+        raise ValueError(f"{env_id} is not a gymnasium-robotics maze env (no `unwrapped.maze`)")
+    return layout
 
 
 def maze_map_for(env_id: str) -> list[list]:
@@ -83,7 +96,7 @@ def maze_map_for(env_id: str) -> list[list]:
     :param env_id: A maze env id, e.g. ``"PointMaze_Medium-v3"``.
     :return: A fresh copy of ``env.unwrapped.maze.maze_map`` (list of rows, 1 = wall).
     """
-    return copy.deepcopy(_maze_layout(env_id)[0])
+    return copy.deepcopy(_require_maze(env_id)[0])
 
 
 def _new_figure(size: tuple[float, float]) -> tuple[Figure, Axes]:
@@ -131,16 +144,19 @@ def plot_dataset_coverage(
     dataset: ObservationDataset, env_id: str, path: str | os.PathLike, max_points: int = 50_000, seed: int = 0
 ) -> str:
     """
-    Scatter the achieved-goal xy of a dataset over the maze walls.
+    Coverage picture of a dataset: achieved-goal xy over the walls for maze envs, goal-space histograms otherwise.
 
-    :param dataset: Dataset whose ``achieved_goal[:, :2]`` is an xy position.
-    :param env_id: Maze env id, used to draw the walls.
+    :param dataset: The dataset.
+    :param env_id: Env id (mazes are drawn from it).
     :param path: PNG file to write.
-    :param max_points: At most this many (randomly chosen) states are drawn.
+    :param max_points: At most this many (randomly chosen) states are drawn in a maze.
     :param seed: Seed of the subsampling.
     :return: The path of the PNG.
     """
-    maze_map, scaling = _maze_layout(env_id)
+    layout = _maze_layout(env_id)
+    if layout is None:
+        return plot_goal_histograms(dataset, env_id, path)
+    maze_map, scaling = layout
     xy = dataset.achieved_goal[:, :2]
     if len(xy) > max_points:
         xy = xy[np.random.default_rng(seed).choice(len(xy), size=max_points, replace=False)]
@@ -153,6 +169,44 @@ def plot_dataset_coverage(
     )
     ax.set_xlabel("x")
     ax.set_ylabel("y")
+    return _save(figure, path)
+
+
+def plot_goal_histograms(dataset: ObservationDataset, env_id: str, path: str | os.PathLike, bins: int = 60) -> str:
+    """
+    Goal-space coverage for non-maze envs: 2-D histograms of the three axis pairs of a 3-D achieved goal (e.g. a
+    gripper or cube position), or one 1-D histogram per dimension for other goal sizes.
+
+    :param dataset: The dataset.
+    :param env_id: Env id (for the title).
+    :param path: PNG file to write.
+    :param bins: Histogram bins per axis.
+    :return: The path of the PNG.
+    """
+    goals = dataset.achieved_goal
+    title = f"{env_id}: {dataset.n_episodes} episodes, {dataset.n_states} states (achieved goals)"
+    if dataset.goal_dim == 3:
+        figure = Figure(figsize=(12, 4))
+        FigureCanvasAgg(figure)
+        for index, (a, b) in enumerate(((0, 1), (0, 2), (1, 2))):
+            ax = figure.add_subplot(1, 3, index + 1)
+            counts, x_edges, y_edges = np.histogram2d(goals[:, a], goals[:, b], bins=bins)
+            image = ax.pcolormesh(x_edges, y_edges, np.log1p(counts.T), cmap="viridis")
+            ax.set_xlabel("xyz"[a])
+            ax.set_ylabel("xyz"[b])
+            ax.set_aspect("equal")
+            figure.colorbar(image, ax=ax, label="log(1 + count)", shrink=0.8)
+    else:
+        n_cols = min(4, dataset.goal_dim)
+        n_rows = -(-dataset.goal_dim // n_cols)
+        figure = Figure(figsize=(3 * n_cols, 2.4 * n_rows))
+        FigureCanvasAgg(figure)
+        for dim in range(dataset.goal_dim):
+            ax = figure.add_subplot(n_rows, n_cols, dim + 1)
+            ax.hist(goals[:, dim], bins=bins, color="tab:blue", log=True)
+            ax.set_title(f"goal[{dim}]", fontsize=8)
+    figure.suptitle(title, fontsize=10)
+    figure.tight_layout()
     return _save(figure, path)
 
 
@@ -180,7 +234,7 @@ def plot_subgoal_chain(
     desired_goal = np.asarray(desired_goal, dtype=np.float64).reshape(-1)[:2]
     if len(achieved_goals) != len(subgoals):
         raise ValueError(f"achieved_goals has {len(achieved_goals)} rows but subgoals has {len(subgoals)}")
-    maze_map, scaling = _maze_layout(env_id)
+    maze_map, scaling = _require_maze(env_id)
     figure, ax = _new_figure(_figure_size(maze_map))
     draw_maze(ax, maze_map, scaling)
     _draw_chain(figure, ax, achieved_goals, subgoals)

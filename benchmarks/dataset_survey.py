@@ -1,0 +1,153 @@
+"""
+Per-env survey of the dataset generators: generation speed, a coverage picture, and whether DiffSubgoal pretrained
+on the data proposes reachable subgoals.
+
+For each env: generate ``--steps`` transitions (timed), write ``docs/figures/coverage_<env>.png``, pretrain
+DiffSubgoal (V and the diffusion subgoal policy, 2x256 nets, ``--pretrain-steps``) and propose subgoals for 500
+(state, goal) pairs, the state a random dataset state and the goal the achieved goal of another random dataset state.
+Reachability is checked two ways:
+
+* on the data: the distance from each subgoal to the nearest achieved goal of the dataset, against the env's
+  success radius (a subgoal near a visited state is a state the agent can be in);
+* in mazes, also in the world: the fraction of subgoals inside free cells (not in walls).
+
+It also reports how often the subgoal is closer to the goal than the state is (the subgoal leads somewhere).
+
+    OMP_NUM_THREADS=1 python benchmarks/dataset_survey.py --envs PointMaze_UMaze-v3 SawyerReach-v0 \
+        --output benchmarks/results/dataset_survey.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch as th
+
+from sb3_diffsubgoal import DiffSubgoal
+from sb3_diffsubgoal.common.wrappers import make_goal_env
+from sb3_diffsubgoal.datasets import generate_dataset
+from sb3_diffsubgoal.datasets.generators.pointmaze import is_wall
+from sb3_diffsubgoal.viz import plot_dataset_coverage
+
+# env id: (transitions, subgoal_steps k per ALGORITHM.md, success radius, env kwargs)
+SURVEY = {
+    "PointMaze_UMaze-v3": (100_000, 25, 0.45, {"continuing_task": False}),
+    "PointMaze_Medium-v3": (200_000, 25, 0.45, {"continuing_task": False}),
+    "PointMaze_Large-v3": (200_000, 25, 0.45, {"continuing_task": False}),
+    "PointMaze_Ultra-v3": (300_000, 25, 0.45, {"continuing_task": False}),
+    "AntMaze_UMaze-v5": (100_000, 25, 0.45, {"continuing_task": False, "include_cfrc_ext_in_observation": False}),
+    "AntMaze_Medium-v5": (200_000, 25, 0.45, {"continuing_task": False, "include_cfrc_ext_in_observation": False}),
+    "AntMaze_Large-v5": (200_000, 25, 0.45, {"continuing_task": False, "include_cfrc_ext_in_observation": False}),
+    "AntMaze_Ultra-v5": (300_000, 50, 0.45, {"continuing_task": False, "include_cfrc_ext_in_observation": False}),
+    "FetchReach-v4": (50_000, 15, 0.05, {}),
+    "FetchPickAndPlace-v4": (100_000, 15, 0.05, {}),
+    "SawyerReach-v0": (50_000, 15, 0.05, {}),
+    "FrankaKitchenGoal-v1": (30_000, 25, 0.3, {}),
+}
+
+
+def nearest_distances(points: np.ndarray, reference: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """
+    Distance from each point to its nearest reference point.
+
+    :param points: (N, G) points.
+    :param reference: (M, G) reference points.
+    :param chunk: Points per distance-matrix block.
+    :return: (N,) distances.
+    """
+    ref = th.as_tensor(reference, dtype=th.float32)
+    out = [
+        th.cdist(th.as_tensor(block, dtype=th.float32), ref).min(dim=1).values
+        for block in np.array_split(points, max(1, len(points) // chunk))
+    ]
+    return th.cat(out).numpy()
+
+
+def survey_env(env_id: str, steps: int | None, pretrain_steps: int, figures: Path, seed: int, n_pairs: int = 500) -> dict:
+    default_steps, subgoal_steps, radius, env_kwargs = SURVEY[env_id]
+    steps = steps or default_steps
+    start = time.perf_counter()
+    dataset = generate_dataset(env_id, n_steps=steps, seed=seed, progress_bar=False)
+    generation_seconds = time.perf_counter() - start
+    figure = plot_dataset_coverage(dataset, env_id, figures / f"coverage_{env_id}.png")
+    env = make_goal_env(env_id, **env_kwargs)
+    model = DiffSubgoal(
+        "MultiInputPolicy",
+        env,
+        offline_dataset=dataset,
+        subgoal_steps=subgoal_steps,
+        pretrain_steps=pretrain_steps,
+        pretrain_batch_size=256,
+        value_net_arch=[256, 256],
+        subgoal_net_arch=[256, 256],
+        buffer_size=10_000,
+        seed=seed,
+    )
+    start = time.perf_counter()
+    model.learn(0)  # loads the dataset into the trajectory store and pretrains
+    pretrain_seconds = time.perf_counter() - start
+    rng = np.random.default_rng(seed)
+    rows = rng.integers(0, dataset.n_states, size=n_pairs)
+    goal_rows = rng.integers(0, dataset.n_states, size=n_pairs)
+    observation = {
+        "observation": dataset.observation[rows],
+        "achieved_goal": dataset.achieved_goal[rows],
+        "desired_goal": dataset.achieved_goal[goal_rows],
+    }
+    subgoals = model.predict_subgoal(observation)
+    reference = dataset.achieved_goal[rng.choice(dataset.n_states, size=min(dataset.n_states, 50_000), replace=False)]
+    to_data = nearest_distances(subgoals, reference)
+    state, goal = dataset.achieved_goal[rows], dataset.achieved_goal[goal_rows]
+    leads = np.linalg.norm(subgoals - goal, axis=1) < np.linalg.norm(state - goal, axis=1)
+    result = {
+        "env": env_id,
+        "transitions": steps,
+        "episodes": dataset.n_episodes,
+        "generation_steps_per_s": steps / generation_seconds,
+        "pretrain_steps": pretrain_steps,
+        "pretrain_seconds": pretrain_seconds,
+        "subgoal_steps": subgoal_steps,
+        "success_radius": radius,
+        "subgoal_to_data_median": float(np.median(to_data)),
+        "subgoal_to_data_p95": float(np.percentile(to_data, 95)),
+        "subgoals_within_radius_of_data": float(np.mean(to_data <= radius)),
+        "subgoal_closer_to_goal_than_state": float(np.mean(leads)),
+        "coverage_png": figure,
+        "metadata": {key: value for key, value in dataset.metadata.items() if key != "maze_map"},
+    }
+    maze = getattr(env.unwrapped, "maze", None)
+    if maze is not None:
+        cells = [maze.cell_xy_to_rowcol(xy) for xy in subgoals]
+        inside = [0 <= i < maze.map_length and 0 <= j < maze.map_width for i, j in cells]
+        free = [ok and not is_wall(maze.maze_map[i][j]) for ok, (i, j) in zip(inside, cells, strict=True)]
+        result["subgoals_in_free_cells"] = float(np.mean(free))
+    env.close()
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=list(SURVEY), choices=list(SURVEY))
+    parser.add_argument("--steps", type=int, default=None, help="transitions per env (default: per-env sizes)")
+    parser.add_argument("--pretrain-steps", type=int, default=3000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--figures", default="docs/figures")
+    parser.add_argument("--output", default="benchmarks/results/dataset_survey.json")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    output = Path(args.output)
+    results = json.loads(output.read_text()) if output.exists() else {}
+    for env_id in args.envs:
+        result = survey_env(env_id, args.steps, args.pretrain_steps, Path(args.figures), args.seed)
+        print(json.dumps(result, indent=1))
+        results[env_id] = result
+        output.parent.mkdir(parents=True, exist_ok=True)
+        output.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
