@@ -130,3 +130,74 @@ FrankaKitchenGoal-v1:
   learning_starts: 1000
   batch_size: 256
   policy_kwargs: "dict(net_arch=[256, 256])"
+
+# AntMaze: 27-D observations (no contact forces, the D4RL state without xy), the dataset made by the learned
+# waypoint controller (sb3_diffsubgoal/data/ant_waypoint_controller.zip; 1M steps take ~15 min to generate).
+AntMaze_UMaze-v5:
+  n_timesteps: !!float 3e5
+  policy: MultiInputPolicy
+  env_kwargs:
+    continuing_task: False
+    include_cfrc_ext_in_observation: False
+  offline_dataset: "generated:AntMaze_UMaze-v5?n_steps=1000000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 25
+  pretrain_steps: 20000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+AntMaze_Medium-v5:
+  n_timesteps: !!float 5e5
+  policy: MultiInputPolicy
+  env_kwargs:
+    continuing_task: False
+    include_cfrc_ext_in_observation: False
+  offline_dataset: "generated:AntMaze_Medium-v5?n_steps=1000000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 25
+  pretrain_steps: 20000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+AntMaze_Large-v5:
+  n_timesteps: !!float 1e6
+  policy: MultiInputPolicy
+  env_kwargs:
+    continuing_task: False
+    include_cfrc_ext_in_observation: False
+  offline_dataset: "generated:AntMaze_Large-v5?n_steps=1000000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 25
+  pretrain_steps: 20000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Registered by sb3_diffsubgoal.envs (12 x 16 cells, 2000-step episodes); k = 50 as in the paper
+AntMaze_Ultra-v5:
+  n_timesteps: !!float 2e6
+  policy: MultiInputPolicy
+  env_kwargs:
+    continuing_task: False
+    include_cfrc_ext_in_observation: False
+  offline_dataset: "generated:AntMaze_Ultra-v5?n_steps=1000000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 50
+  pretrain_steps: 20000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"

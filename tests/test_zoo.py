@@ -275,6 +275,15 @@ def test_continue_training_reloads_the_replay_buffer(trained, capsys):
     assert model.replay_buffer.size() >= 300  # the first run's transitions too
 
 
+def test_docs_list_every_packaged_section():
+    from sb3_diffsubgoal import zoo
+
+    with open(zoo.default_config_path()) as file:
+        sections = yaml.safe_load(file)
+    docs = (REPO / "docs" / "rl_zoo.md").read_text()
+    assert [env_id for env_id in sections if f"| `{env_id}` |" not in docs] == []
+
+
 def test_every_packaged_section_trains_briefly(cache_dir):
     from sb3_diffsubgoal import zoo
 
@@ -289,16 +298,23 @@ def test_every_packaged_section_trains_briefly(cache_dir):
         "FetchPickAndPlace-v4",
         "SawyerReach-v0",
         "FrankaKitchenGoal-v1",
+        "AntMaze_UMaze-v5",
+        "AntMaze_Medium-v5",
+        "AntMaze_Large-v5",
+        "AntMaze_Ultra-v5",
     }
     names = {"dict": dict, "DiffSubgoalHerReplayBuffer": DiffSubgoalHerReplayBuffer}
     for env_id, section in sections.items():
         assert section["policy"] == "MultiInputPolicy" and section["n_timesteps"] > 0
-        assert section["subgoal_steps"] == (15 if env_id.startswith(("Fetch", "Sawyer")) else 25)
+        expected_k = 15 if env_id.startswith(("Fetch", "Sawyer")) else 50 if env_id == "AntMaze_Ultra-v5" else 25
+        assert section["subgoal_steps"] == expected_k  # ALGORITHM.md section 4
         assert section["pretrain_batch_size"] == 256 and section["learning_starts"] == 1000
         assert section["value_net_arch"] == section["subgoal_net_arch"] == [256, 256]
         assert eval(section["policy_kwargs"], names) == {"net_arch": [256, 256]}
         if env_id.startswith("PointMaze"):
             assert section["env_kwargs"] == {"continuing_task": False}
+        if env_id.startswith("AntMaze"):
+            assert section["env_kwargs"] == {"continuing_task": False, "include_cfrc_ext_in_observation": False}
         source_env, n_steps, seed = parse_dataset_source(section["offline_dataset"])
         assert source_env == env_id and n_steps >= 100_000
         kwargs = {key: value for key, value in section.items() if key not in ZOO_KEYS | {"policy"}}

@@ -1,0 +1,123 @@
+"""Ant waypoint controller (observation, training env, export / load) and the AntMaze generator."""
+
+import numpy as np
+import pytest
+from stable_baselines3 import SAC
+
+from sb3_diffsubgoal.common.wrappers import make_goal_env
+from sb3_diffsubgoal.datasets import generate_dataset
+from sb3_diffsubgoal.datasets.generators.ant_controller import (
+    WEIGHTS_FILE,
+    AntWaypointController,
+    AntWaypointEnv,
+    controller_observation,
+    export_controller_weights,
+    is_flipped,
+    latest_checkpoint,
+    torso_yaw,
+)
+
+
+def yaw_quaternion(angle: float) -> np.ndarray:
+    return np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
+
+
+def quaternion_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
+
+
+def test_controller_observation_does_not_depend_on_the_heading():
+    rng = np.random.default_rng(0)
+    ant_obs = rng.normal(size=27)
+    tilt = rng.normal(size=4) * [1, 0.1, 0.1, 1]
+    ant_obs[1:5] = tilt / np.linalg.norm(tilt)
+    xy, waypoint = np.array([1.0, 2.0]), np.array([3.0, -1.0])
+    reference = controller_observation(ant_obs, xy, waypoint)
+    angle = 1.1  # turn the whole scene about z: torso orientation, planar velocity and waypoint offset
+    rotation = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    turned = ant_obs.copy()
+    turned[1:5] = quaternion_product(yaw_quaternion(angle), ant_obs[1:5])
+    turned[13:15] = rotation @ ant_obs[13:15]
+    assert np.isclose(torso_yaw(turned), torso_yaw(ant_obs) + angle)
+    assert np.allclose(controller_observation(turned, xy, xy + rotation @ (waypoint - xy)), reference, atol=1e-5)
+    assert reference.shape == (29,) and np.isclose(np.linalg.norm(reference[27:]), 1.0)
+
+
+def test_training_env_rewards_approach_and_terminates_flipped_ants():
+    env = AntWaypointEnv(episode_steps=20)
+    env.reset(seed=0)
+    _, reward, terminated, truncated, info = env.step(np.zeros(8))
+    assert not terminated and not truncated and info["waypoints_reached"] == 0
+    assert abs(reward - env.healthy_reward) < 1.0  # standing still: little approach, no control cost
+    upside_down = env._ant_obs.copy()
+    upside_down[1:5] = [0.0, 1.0, 0.0, 0.0]  # 180 degrees about x
+    assert is_flipped(upside_down) and not is_flipped(env._ant_obs)
+    ant = env.maze_env.ant_env
+    qpos = ant.data.qpos.copy()
+    qpos[3:7] = [0.0, 1.0, 0.0, 0.0]
+    ant.set_state(qpos, ant.data.qvel.copy())
+    *_, terminated, _, _ = env.step(np.zeros(8))
+    assert terminated
+    for _ in range(25):
+        *_, truncated, _ = env.step(np.zeros(8))
+        if truncated:
+            break
+    assert truncated
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def untrained_controller(tmp_path_factory):
+    """An exported, untrained SAC actor (the code path of the shipped weights, without their quality)."""
+    model = SAC("MlpPolicy", AntWaypointEnv(), policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
+    path = export_controller_weights(model, tmp_path_factory.mktemp("ant") / "controller.zip", training_steps=0)
+    return model, path
+
+
+def test_exported_actor_acts_like_the_sac_policy(untrained_controller):
+    model, path = untrained_controller
+    controller = AntWaypointController(path)
+    env = AntWaypointEnv()
+    observation, _ = env.reset(seed=3)
+    expected, _ = model.predict(observation, deterministic=True)
+    assert np.allclose(controller.action(env._ant_obs, env._xy, env._waypoint), expected, atol=1e-5)
+    batch = controller.action(np.stack([env._ant_obs] * 4), np.stack([env._xy] * 4), np.stack([env._waypoint] * 4))
+    assert batch.shape == (4, 8) and controller.metadata["training_steps"] == 0
+
+
+def test_controller_weights_errors_name_the_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"missing\.zip"):
+        AntWaypointController(tmp_path / "missing.zip")
+    (tmp_path / "bad.zip").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match=r"bad\.zip is not an ant controller weights zip"):
+        AntWaypointController(tmp_path / "bad.zip")
+    assert latest_checkpoint(tmp_path) is None
+
+
+def test_antmaze_generator_matches_the_env_and_ends_episodes_at_flips(untrained_controller):
+    _, path = untrained_controller
+    dataset = generate_dataset("AntMaze_UMaze-v5", n_steps=600, seed=1, progress_bar=False, controller_path=str(path))
+    assert (dataset.observation_dim, dataset.goal_dim, dataset.n_transitions) == (27, 2, 600)
+    dataset.check_compatible(make_goal_env("AntMaze_UMaze-v5", include_cfrc_ext_in_observation=False).observation_space)
+    flipped_episodes = 0
+    for episode in dataset.iter_episodes():
+        flipped = is_flipped(episode["observation"])
+        assert not flipped[:-1].any()  # nothing is recorded after a flip
+        flipped_episodes += int(flipped[-1])
+    assert flipped_episodes == dataset.metadata["flipped_episodes"]
+    again = generate_dataset("AntMaze_UMaze-v5", n_steps=600, seed=1, progress_bar=False, controller_path=str(path))
+    assert np.array_equal(dataset.observation, again.observation)
+
+
+def test_shipped_controller_weights_load():
+    controller = AntWaypointController(WEIGHTS_FILE)
+    assert controller.metadata["training_steps"] > 0 and 0.0 <= controller.metadata["success_rate"] <= 1.0
