@@ -129,6 +129,29 @@ def survey_env(env_id: str, steps: int | None, pretrain_steps: int, figures: Pat
     return result
 
 
+def markdown_table(results: dict) -> str:
+    """
+    The survey as a markdown table (one row per env).
+
+    :param results: Survey results keyed by env id.
+    :return: The table.
+    """
+    rows = [
+        "| env | transitions (episodes) | generation steps/s | subgoals within radius of data | median distance"
+        " to data | subgoals in free cells | subgoal closer to goal | coverage |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for env_id, result in results.items():
+        free = result.get("subgoals_in_free_cells")
+        rows.append(
+            f"| {env_id} | {result['transitions']:,} ({result['episodes']}) | {result['generation_steps_per_s']:,.0f} |"
+            f" {result['subgoals_within_radius_of_data']:.1%} (r = {result['success_radius']}) |"
+            f" {result['subgoal_to_data_median']:.3f} | {'n/a' if free is None else f'{free:.1%}'} |"
+            f" {result['subgoal_closer_to_goal_than_state']:.1%} | [png](figures/coverage_{env_id}.png) |"
+        )
+    return "\n".join(rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=list(SURVEY), choices=list(SURVEY))
@@ -137,10 +160,14 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--figures", default="docs/figures")
     parser.add_argument("--output", default="benchmarks/results/dataset_survey.json")
+    parser.add_argument("--table", action="store_true", help="only print the markdown table of --output")
     args = parser.parse_args()
     th.set_num_threads(1)
     output = Path(args.output)
     results = json.loads(output.read_text()) if output.exists() else {}
+    if args.table:
+        print(markdown_table(results))
+        return
     for env_id in args.envs:
         result = survey_env(env_id, args.steps, args.pretrain_steps, Path(args.figures), args.seed)
         print(json.dumps(result, indent=1))
