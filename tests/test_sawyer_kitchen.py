@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from helpers import TINY as HELPER_TINY
 from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.env_checker import check_env
 
@@ -11,18 +12,9 @@ from sb3_diffsubgoal.datasets import generate_dataset
 from sb3_diffsubgoal.envs.kitchen import DEFAULT_TASKS, FrankaKitchenGoalEnv, achieved_goal_from_observation
 from sb3_diffsubgoal.envs.sawyer import SUCCESS_RADIUS
 
-TINY = dict(
-    buffer_size=5000,
-    policy_kwargs=dict(net_arch=[16]),
-    value_net_arch=(16,),
-    subgoal_net_arch=(16,),
-    pretrain_steps=20,
-    pretrain_batch_size=32,
-    batch_size=32,
-    n_subgoal_samples=4,
-    learning_starts=50,
-    seed=0,
-)
+# helpers.TINY with smaller nets, pretraining and warm-up (episodes here are 40 steps)
+TINY = {**HELPER_TINY, "buffer_size": 5000, "value_net_arch": (16,), "subgoal_net_arch": (16,)}
+TINY.update(learning_starts=50, pretrain_steps=20, pretrain_batch_size=32)
 
 
 @pytest.fixture(scope="module")
@@ -89,6 +81,16 @@ def test_kitchen_goal_env_has_box_goals_and_a_side_effect_free_count_reward(kitc
     assert env.kitchen.step_task_completions == []  # gymnasium-robotics' own reward would have recorded tasks
     # phi from the observation matches the env's achieved goal (up to the kitchen's observation noise)
     assert np.allclose(achieved_goal_from_observation(obs["observation"]), obs["achieved_goal"], atol=1e-3)
+
+
+def test_scripted_generators_reject_other_envs_and_negative_noise():
+    from sb3_diffsubgoal.datasets.generators.kitchen import generate_kitchen
+    from sb3_diffsubgoal.datasets.generators.sawyer import generate_sawyer
+
+    with pytest.raises(ValueError, match="sawyer-wandering-reacher generator does not handle 'FetchReach-v4'"):
+        generate_sawyer("FetchReach-v4", 10)
+    with pytest.raises(ValueError, match=r"noise must be non-negative, got -0\.1"):
+        generate_kitchen("FrankaKitchenGoal-v1", 10, noise=-0.1)
 
 
 def test_kitchen_rejects_unknown_tasks():

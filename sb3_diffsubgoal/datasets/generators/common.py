@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
+
+from sb3_diffsubgoal.datasets.format import ObservationDataset
+from sb3_diffsubgoal.envs import register_robotics_envs
 
 
 def provenance(env_id: str, generator: str, n_steps: int, seed: int, noise: float, **extra: Any) -> dict[str, Any]:
@@ -92,3 +95,55 @@ def collect_scripted_episodes(
             episodes.append(episode)
             progress.update(len(actions))
     return episodes
+
+
+def generate_scripted(
+    env_id: str,
+    supported_env_ids: Sequence[str],
+    new_script: Callable[[gym.Env, np.random.Generator, dict[str, np.ndarray]], Script],
+    n_steps: int,
+    seed: int,
+    noise: float,
+    keep_actions: bool,
+    progress_bar: bool,
+    generator: str,
+    **extra: Any,
+) -> ObservationDataset:
+    """
+    Generate a dataset of scripted episodes: check the arguments, make the env, run
+    :func:`collect_scripted_episodes` and record the provenance.
+
+    :param env_id: Env id.
+    :param supported_env_ids: Env ids the script is made for.
+    :param new_script: ``new_script(unwrapped_env, rng, reset_observation)`` builds each episode's script.
+    :param n_steps: Number of transitions.
+    :param seed: Seed of the resets, the scripts and the noise.
+    :param noise: Standard deviation of the Gaussian action noise (before clipping).
+    :param keep_actions: Whether to store the actions.
+    :param progress_bar: Whether to show a progress bar.
+    :param generator: Generator name stored in the metadata.
+    :param extra: More metadata (the generator's options).
+    :return: The dataset.
+    """
+    if env_id not in supported_env_ids:
+        raise ValueError(f"the {generator} generator does not handle {env_id!r}; supported: {tuple(supported_env_ids)}")
+    if noise < 0:
+        raise ValueError(f"noise must be non-negative, got {noise}")
+    register_robotics_envs()
+    env = gym.make(env_id)
+    rng = np.random.default_rng(seed)
+    try:
+        episodes = collect_scripted_episodes(
+            env,
+            lambda obs: new_script(env.unwrapped, rng, obs),
+            n_steps,
+            rng,
+            noise,
+            keep_actions,
+            progress_bar,
+            desc=f"{env_id} data",
+        )
+    finally:
+        env.close()
+    metadata = provenance(env_id, generator, n_steps, seed, noise, **extra)
+    return ObservationDataset.from_episodes(episodes, metadata=metadata, source=f"<generated {env_id}>")

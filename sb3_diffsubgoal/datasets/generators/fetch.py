@@ -6,8 +6,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
-from sb3_diffsubgoal.datasets.generators.common import collect_scripted_episodes, provenance
-from sb3_diffsubgoal.envs import register_robotics_envs
+from sb3_diffsubgoal.datasets.generators.common import generate_scripted
 
 REACH_ENV_IDS = ("FetchReach-v4",)
 PICK_AND_PLACE_ENV_IDS = ("FetchPickAndPlace-v4",)
@@ -91,24 +90,21 @@ def generate_fetch(
     :param fumble_prob: PickAndPlace: probability that a grasp is cut short
     :return: The dataset: observation (10 or 25 dims), achieved_goal (3: gripper or cube position)
     """
-    if env_id not in SUPPORTED_ENV_IDS:
-        raise ValueError(f"no Fetch generator for {env_id!r}; supported: {SUPPORTED_ENV_IDS}")
-    if noise < 0:
-        raise ValueError(f"noise must be non-negative, got {noise}")
-    register_robotics_envs()
-    env = gym.make(env_id)
-    rng = np.random.default_rng(seed)
 
-    def new_script(obs: dict[str, np.ndarray]) -> ReachScript | PickAndPlaceScript:
+    def new_script(env: gym.Env, rng: np.random.Generator, obs: dict[str, np.ndarray]) -> ReachScript | PickAndPlaceScript:
         if env_id in REACH_ENV_IDS:
             return ReachScript(rng, obs["achieved_goal"].copy())
         return PickAndPlaceScript(rng, obs["desired_goal"].copy(), fumble_prob)
 
-    try:
-        episodes = collect_scripted_episodes(
-            env, new_script, n_steps, rng, noise, keep_actions, progress_bar, desc=f"{env_id} data"
-        )
-    finally:
-        env.close()
-    metadata = provenance(env_id, "fetch-scripted-noisy", n_steps, seed, noise, fumble_prob=fumble_prob)
-    return ObservationDataset.from_episodes(episodes, metadata=metadata)
+    return generate_scripted(
+        env_id,
+        SUPPORTED_ENV_IDS,
+        new_script,
+        n_steps,
+        seed,
+        noise,
+        keep_actions,
+        progress_bar,
+        "fetch-scripted-noisy",
+        fumble_prob=fumble_prob,
+    )

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
-from sb3_diffsubgoal.datasets.generators.common import collect_scripted_episodes, provenance
-from sb3_diffsubgoal.envs.kitchen import KITCHEN_GOAL_ID, register_kitchen_env
+from sb3_diffsubgoal.datasets.generators.common import generate_scripted
+from sb3_diffsubgoal.envs.kitchen import DEFAULT_TASKS, KITCHEN_GOAL_ID
 
 SUPPORTED_ENV_IDS = (KITCHEN_GOAL_ID,)
 DEFAULT_NOISE = 0.1
@@ -152,27 +151,16 @@ def generate_kitchen(
     :param skip_prob: Probability that an attempt skips its close-in phase.
     :return: The dataset: observation (59), achieved_goal (11: microwave, kettle, light switch, slide cabinet).
     """
-    if env_id not in SUPPORTED_ENV_IDS:
-        raise ValueError(f"no kitchen generator for {env_id!r}; supported: {SUPPORTED_ENV_IDS}")
-    if noise < 0:
-        raise ValueError(f"noise must be non-negative, got {noise}")
-    register_kitchen_env()
-    env = gym.make(env_id)
-    kitchen = env.unwrapped
-    rng = np.random.default_rng(seed)
-    try:
-        episodes = collect_scripted_episodes(
-            env,
-            lambda obs: SubtaskAttempts(kitchen.robot, rng, kitchen.tasks, skip_prob=skip_prob),
-            n_steps,
-            rng,
-            noise,
-            keep_actions,
-            progress_bar,
-            desc=f"{env_id} data",
-        )
-    finally:
-        env.close()
-    extra = {"skip_prob": skip_prob, "tasks": list(kitchen.tasks)}
-    metadata = provenance(env_id, "kitchen-subtask-attempts", n_steps, seed, noise, **extra)
-    return ObservationDataset.from_episodes(episodes, metadata=metadata)
+    return generate_scripted(
+        env_id,
+        SUPPORTED_ENV_IDS,
+        lambda env, rng, obs: SubtaskAttempts(env.robot, rng, env.tasks, skip_prob=skip_prob),
+        n_steps,
+        seed,
+        noise,
+        keep_actions,
+        progress_bar,
+        "kitchen-subtask-attempts",
+        skip_prob=skip_prob,
+        tasks=list(DEFAULT_TASKS),
+    )

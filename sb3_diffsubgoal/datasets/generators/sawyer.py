@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import importlib.metadata
 
-import gymnasium as gym
 import numpy as np
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
-from sb3_diffsubgoal.datasets.generators.common import collect_scripted_episodes, provenance
-from sb3_diffsubgoal.envs.sawyer import SAWYER_REACH_ID, register_sawyer_env
+from sb3_diffsubgoal.datasets.generators.common import generate_scripted
+from sb3_diffsubgoal.envs.sawyer import SAWYER_REACH_ID
 
 SUPPORTED_ENV_IDS = (SAWYER_REACH_ID,)
 DEFAULT_NOISE = 0.3
@@ -67,26 +66,16 @@ def generate_sawyer(
     :param p_env_goal: Probability that an episode first heads for its env goal.
     :return: The dataset: observation = achieved_goal = tool-centre point (3).
     """
-    if env_id not in SUPPORTED_ENV_IDS:
-        raise ValueError(f"no Sawyer generator for {env_id!r}; supported: {SUPPORTED_ENV_IDS}")
-    if noise < 0:
-        raise ValueError(f"noise must be non-negative, got {noise}")
-    register_sawyer_env()
-    env = gym.make(env_id)
-    rng = np.random.default_rng(seed)
-    try:
-        episodes = collect_scripted_episodes(
-            env,
-            lambda obs: WanderingReacher(rng, obs["desired_goal"], p_env_goal),
-            n_steps,
-            rng,
-            noise,
-            keep_actions,
-            progress_bar,
-            desc=f"{env_id} data",
-        )
-    finally:
-        env.close()
-    extra = {"p_env_goal": p_env_goal, "metaworld_version": importlib.metadata.version("metaworld")}
-    metadata = provenance(env_id, "sawyer-wandering-reacher", n_steps, seed, noise, **extra)
-    return ObservationDataset.from_episodes(episodes, metadata=metadata)
+    return generate_scripted(
+        env_id,
+        SUPPORTED_ENV_IDS,
+        lambda env, rng, obs: WanderingReacher(rng, obs["desired_goal"], p_env_goal),
+        n_steps,
+        seed,
+        noise,
+        keep_actions,
+        progress_bar,
+        "sawyer-wandering-reacher",
+        p_env_goal=p_env_goal,
+        metaworld_version=importlib.metadata.version("metaworld"),
+    )
