@@ -65,3 +65,12 @@ def test_dataset_convert_npy_folder_to_npz_and_minari(tmp_path, monkeypatch):
     assert converted.n_episodes == 1 and converted.n_states == 7
     assert np.array_equal(converted.achieved_goal[:, 0], np.arange(7.0))
     assert load_dataset("toy/line-v0").n_states == 7
+
+
+@pytest.mark.parametrize("env_id", ["SawyerReach-v0", "FrankaKitchenGoal-v1"])
+def test_dataset_plot_draws_goal_histograms_outside_mazes(tmp_path, capsys, env_id):
+    source = str(tmp_path / "data.npz")
+    main(["dataset", "generate", env_id, "--steps", "300", "--output", source])
+    picture = tmp_path / "goals.png"
+    main(["dataset", "plot", source, "-o", str(picture)])
+    assert "coverage picture" in capsys.readouterr().out and picture.stat().st_size > 1000
