@@ -67,7 +67,15 @@ def nearest_distances(points: np.ndarray, reference: np.ndarray, chunk: int = 25
     return th.cat(out).numpy()
 
 
-def survey_env(env_id: str, steps: int | None, pretrain_steps: int, figures: Path, seed: int, n_pairs: int = 500) -> dict:
+def survey_env(
+    env_id: str,
+    steps: int | None,
+    pretrain_steps: int,
+    figures: Path,
+    seed: int,
+    n_subgoal_samples: int = 32,
+    n_pairs: int = 500,
+) -> dict:
     default_steps, subgoal_steps, radius, env_kwargs = SURVEY[env_id]
     steps = steps or default_steps
     start = time.perf_counter()
@@ -85,6 +93,7 @@ def survey_env(env_id: str, steps: int | None, pretrain_steps: int, figures: Pat
         value_net_arch=[256, 256],
         subgoal_net_arch=[256, 256],
         buffer_size=10_000,
+        n_subgoal_samples=n_subgoal_samples,
         seed=seed,
     )
     start = time.perf_counter()
@@ -110,6 +119,7 @@ def survey_env(env_id: str, steps: int | None, pretrain_steps: int, figures: Pat
         "generation_steps_per_s": steps / generation_seconds,
         "pretrain_steps": pretrain_steps,
         "pretrain_seconds": pretrain_seconds,
+        "n_subgoal_samples": n_subgoal_samples,
         "subgoal_steps": subgoal_steps,
         "success_radius": radius,
         "subgoal_to_data_median": float(np.median(to_data)),
@@ -141,10 +151,11 @@ def markdown_table(results: dict) -> str:
         " to data | subgoals in free cells | subgoal closer to goal | coverage |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for env_id, result in results.items():
+    for key, result in results.items():
         free = result.get("subgoals_in_free_cells")
+        env_id = result["env"]
         rows.append(
-            f"| {env_id} | {result['transitions']:,} ({result['episodes']}) | {result['generation_steps_per_s']:,.0f} |"
+            f"| {key} | {result['transitions']:,} ({result['episodes']}) | {result['generation_steps_per_s']:,.0f} |"
             f" {result['subgoals_within_radius_of_data']:.1%} (r = {result['success_radius']}) |"
             f" {result['subgoal_to_data_median']:.3f} | {'n/a' if free is None else f'{free:.1%}'} |"
             f" {result['subgoal_closer_to_goal_than_state']:.1%} | [png](figures/coverage_{env_id}.png) |"
@@ -158,9 +169,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="transitions per env (default: per-env sizes)")
     parser.add_argument("--pretrain-steps", type=int, default=3000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n-subgoal-samples", type=int, default=32, help="samples averaged per subgoal (paper: 32)")
     parser.add_argument("--figures", default="docs/figures")
     parser.add_argument("--output", default="benchmarks/results/dataset_survey.json")
     parser.add_argument("--table", action="store_true", help="only print the markdown table of --output")
+    parser.add_argument("--tag", default=None, help="store results as '<env> [<tag>]' (variants next to the defaults)")
     args = parser.parse_args()
     th.set_num_threads(1)
     output = Path(args.output)
@@ -169,9 +182,9 @@ def main() -> None:
         print(markdown_table(results))
         return
     for env_id in args.envs:
-        result = survey_env(env_id, args.steps, args.pretrain_steps, Path(args.figures), args.seed)
+        result = survey_env(env_id, args.steps, args.pretrain_steps, Path(args.figures), args.seed, args.n_subgoal_samples)
         print(json.dumps(result, indent=1))
-        results[env_id] = result
+        results[env_id if args.tag is None else f"{env_id} [{args.tag}]"] = result
         output.parent.mkdir(parents=True, exist_ok=True)
         output.write_text(json.dumps(results, indent=1))
 
