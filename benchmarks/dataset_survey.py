@@ -129,6 +129,11 @@ def survey_env(
         "coverage_png": figure,
         "metadata": {key: value for key, value in dataset.metadata.items() if key != "maze_map"},
     }
+    if hasattr(env.unwrapped, "tasks_done"):  # kitchen: share of episodes in which each task gets done
+        done = env.unwrapped.tasks_done(dataset.achieved_goal, env.unwrapped.goal)
+        starts = np.concatenate(([0], np.cumsum(dataset.episode_lengths)[:-1]))
+        per_episode = np.logical_or.reduceat(done, starts, axis=0)
+        result["episodes_completing_task"] = dict(zip(env.unwrapped.tasks, per_episode.mean(axis=0).tolist(), strict=True))
     maze = getattr(env.unwrapped, "maze", None)
     if maze is not None:
         cells = [maze.cell_xy_to_rowcol(xy) for xy in subgoals]
