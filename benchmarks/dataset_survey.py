@@ -152,15 +152,16 @@ def markdown_table(results: dict) -> str:
     :return: The table.
     """
     rows = [
-        "| env | transitions (episodes) | generation steps/s | subgoals within radius of data | median distance"
-        " to data | subgoals in free cells | subgoal closer to goal | coverage |",
-        "|---|---|---|---|---|---|---|---|",
+        "| env | transitions (episodes) | generation steps/s | pretrain steps | subgoals within radius of data |"
+        " median distance to data | subgoals in free cells | subgoal closer to goal | coverage |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for key, result in results.items():
         free = result.get("subgoals_in_free_cells")
         env_id = result["env"]
         rows.append(
             f"| {key} | {result['transitions']:,} ({result['episodes']}) | {result['generation_steps_per_s']:,.0f} |"
+            f" {result['pretrain_steps']:,} |"
             f" {result['subgoals_within_radius_of_data']:.1%} (r = {result['success_radius']}) |"
             f" {result['subgoal_to_data_median']:.3f} | {'n/a' if free is None else f'{free:.1%}'} |"
             f" {result['subgoal_closer_to_goal_than_state']:.1%} | [png](figures/coverage_{env_id}.png) |"
