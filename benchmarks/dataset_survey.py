@@ -30,7 +30,7 @@ import torch as th
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import generate_dataset
-from sb3_diffsubgoal.datasets.generators.pointmaze import is_wall
+from sb3_diffsubgoal.datasets.generators.pointmaze import MazePlanner, is_wall
 from sb3_diffsubgoal.viz import plot_dataset_coverage
 
 # env id: (transitions, subgoal_steps k per ALGORITHM.md, success radius, env kwargs)
@@ -140,8 +140,19 @@ def survey_env(
         inside = [0 <= i < maze.map_length and 0 <= j < maze.map_width for i, j in cells]
         free = [ok and not is_wall(maze.maze_map[i][j]) for ok, (i, j) in zip(inside, cells, strict=True)]
         result["subgoals_in_free_cells"] = float(np.mean(free))
+        # Straight-line progress misleads in mazes (paths bend away from the goal): compare maze (BFS) distances
+        planner = MazePlanner(maze)
+        to_goal = [planner.distance_field(planner.cell_of(*xy)) for xy in goal]
+        state_cells = [planner.cell_of(*xy) for xy in state]
+        subgoal_cells = [planner.cell_of(*xy) for xy in subgoals]
+        not_farther = [field[sub] <= field[cell] for field, sub, cell in zip(to_goal, subgoal_cells, state_cells, strict=True)]
+        result["subgoal_not_farther_in_maze"] = float(np.mean(not_farther))
     env.close()
     return result
+
+
+def _percent(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1%}"
 
 
 def markdown_table(results: dict) -> str:
@@ -153,8 +164,9 @@ def markdown_table(results: dict) -> str:
     """
     rows = [
         "| env | transitions (episodes) | generation steps/s | pretrain steps | subgoals within radius of data |"
-        " median distance to data | subgoals in free cells | subgoal closer to goal | coverage |",
-        "|---|---|---|---|---|---|---|---|---|",
+        " median distance to data | subgoals in free cells | subgoal closer to goal (straight line) |"
+        " subgoal not farther from goal (maze path) | coverage |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key, result in results.items():
         free = result.get("subgoals_in_free_cells")
@@ -163,8 +175,9 @@ def markdown_table(results: dict) -> str:
             f"| {key} | {result['transitions']:,} ({result['episodes']}) | {result['generation_steps_per_s']:,.0f} |"
             f" {result['pretrain_steps']:,} |"
             f" {result['subgoals_within_radius_of_data']:.1%} (r = {result['success_radius']}) |"
-            f" {result['subgoal_to_data_median']:.3f} | {'n/a' if free is None else f'{free:.1%}'} |"
-            f" {result['subgoal_closer_to_goal_than_state']:.1%} | [png](figures/coverage_{env_id}.png) |"
+            f" {result['subgoal_to_data_median']:.3f} | {_percent(free)} |"
+            f" {result['subgoal_closer_to_goal_than_state']:.1%} | {_percent(result.get('subgoal_not_farther_in_maze'))} |"
+            f" [png](figures/coverage_{env_id}.png) |"
         )
     return "\n".join(rows)
 
