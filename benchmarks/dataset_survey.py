@@ -15,6 +15,7 @@ It also reports how often the subgoal is closer to the goal than the state is (t
 
     OMP_NUM_THREADS=1 python benchmarks/dataset_survey.py --envs PointMaze_UMaze-v3 SawyerReach-v0 \
         --output benchmarks/results/dataset_survey.json
+    python benchmarks/dataset_survey.py --table benchmarks/results/dataset_survey.json   # markdown table
 """
 
 from __future__ import annotations
@@ -191,14 +192,14 @@ def main() -> None:
     parser.add_argument("--n-subgoal-samples", type=int, default=32, help="samples averaged per subgoal (paper: 32)")
     parser.add_argument("--figures", default="docs/figures")
     parser.add_argument("--output", default="benchmarks/results/dataset_survey.json")
-    parser.add_argument("--table", action="store_true", help="only print the markdown table of --output")
+    parser.add_argument("--table", nargs="+", metavar="JSON", help="only print one markdown table of these result files")
     parser.add_argument("--tag", default=None, help="store results as '<env> [<tag>]' (variants next to the defaults)")
     args = parser.parse_args()
     th.set_num_threads(1)
     output = Path(args.output)
     results = json.loads(output.read_text()) if output.exists() else {}
     if args.table:
-        print(markdown_table(results))
+        print(markdown_table({key: value for path in args.table for key, value in json.loads(Path(path).read_text()).items()}))
         return
     for env_id in args.envs:
         result = survey_env(env_id, args.steps, args.pretrain_steps, Path(args.figures), args.seed, args.n_subgoal_samples)
