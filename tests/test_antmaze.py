@@ -11,6 +11,7 @@ from sb3_diffsubgoal.datasets.generators.ant_controller import (
     AntWaypointController,
     AntWaypointEnv,
     controller_observation,
+    evaluate_waypoint_following,
     export_controller_weights,
     is_flipped,
     latest_checkpoint,
@@ -118,6 +119,9 @@ def test_antmaze_generator_matches_the_env_and_ends_episodes_at_flips(untrained_
     assert np.array_equal(dataset.observation, again.observation)
 
 
-def test_shipped_controller_weights_load():
+def test_shipped_controller_follows_waypoints():
     controller = AntWaypointController(WEIGHTS_FILE)
     assert controller.metadata["training_steps"] > 0 and 0.0 <= controller.metadata["success_rate"] <= 1.0
+    # trials the export did not measure (it used seeds 0..199)
+    metrics = evaluate_waypoint_following(controller, n_waypoints=20, seed=10_000)
+    assert metrics["success_rate"] >= 0.8 and metrics["flip_rate"] <= 0.2
