@@ -178,7 +178,7 @@ def test_add_trajectories_from_dataset(vec_env, dataset):
     np.testing.assert_array_equal(store.observations, dataset.observation)
     np.testing.assert_array_equal(store.achieved_goals, dataset.achieved_goal)
     batch = buffer.sample_value_batch(64, 0.99)
-    step = np.linalg.norm(batch["next_observation"][:, :2] - batch["observation"][:, :2], axis=-1)
+    step = np.linalg.norm(batch["next_state"][:, :2] - batch["state"][:, :2], axis=-1)
     assert step.max() < 0.5  # successors are consecutive states, not random ones
 
 
@@ -199,19 +199,20 @@ def test_sample_value_batch(vec_env):
     buffer.add_trajectories(*synthetic_trajectories())
     np.random.seed(0)
     batch = buffer.sample_value_batch(400, gamma=0.9)
-    assert batch["observation"].shape == (400, 4) and batch["next_observation"].shape == (400, 4)
+    assert batch["state"].shape == (400, 6) and batch["next_state"].shape == (400, 6)  # observation 4 + goal 2
+    np.testing.assert_array_equal(batch["state"][:, 4:], batch["state"][:, :2])  # the achieved goal is appended
     assert batch["goal"].shape == (400, 2)
     assert batch["reward"].shape == (400,) and batch["mask"].shape == (400,)
     np.testing.assert_array_equal(batch["reward"], -batch["mask"])  # r = reached - 1, m = 1 - reached
     assert set(np.unique(batch["reward"])) == {-1.0, 0.0}
     # successor in the same trajectory
-    np.testing.assert_array_equal(batch["next_observation"][:, 0], batch["observation"][:, 0])
-    np.testing.assert_array_equal(batch["next_observation"][:, 1], batch["observation"][:, 1] + 1)
+    np.testing.assert_array_equal(batch["next_state"][:, 0], batch["state"][:, 0])
+    np.testing.assert_array_equal(batch["next_state"][:, 1], batch["state"][:, 1] + 1)
     # reached (reward 0) exactly when the goal is the current state's achieved goal
-    np.testing.assert_array_equal(batch["reward"] == 0, np.all(batch["goal"] == batch["observation"][:, :2], axis=-1))
+    np.testing.assert_array_equal(batch["reward"] == 0, np.all(batch["goal"] == batch["state"][:, :2], axis=-1))
     # goals: current state, future of the same trajectory, or random states
-    same = batch["goal"][:, 0] == batch["observation"][:, 0]
-    assert np.mean(same & (batch["goal"][:, 1] > batch["observation"][:, 1])) > 0.3
+    same = batch["goal"][:, 0] == batch["state"][:, 0]
+    assert np.mean(same & (batch["goal"][:, 1] > batch["state"][:, 1])) > 0.3
     assert np.mean(batch["reward"] == 0) > 0.1
     assert (~same).any()
 
@@ -224,13 +225,13 @@ def test_sample_subgoal_batch(vec_env):
     np.random.seed(1)
     batch = buffer.sample_subgoal_batch(400, k)
     assert {key: value.shape for key, value in batch.items()} == {
-        "observation": (400, 4),
+        "state": (400, 6),
         "goal": (400, 2),
         "subgoal": (400, 2),
-        "subgoal_observation": (400, 4),
+        "subgoal_state": (400, 6),
     }
-    np.testing.assert_array_equal(batch["subgoal"], batch["subgoal_observation"][:, :2])
-    trajectory, t_now = batch["observation"][:, 0], batch["observation"][:, 1]
+    np.testing.assert_array_equal(batch["subgoal"], batch["subgoal_state"][:, :2])
+    trajectory, t_now = batch["state"][:, 0], batch["state"][:, 1]
     np.testing.assert_array_equal(batch["subgoal"][:, 0], trajectory)  # same trajectory
     end = np.array([ends[int(i)] for i in trajectory])
     assert np.all(t_now < end)  # every sampled state has a successor

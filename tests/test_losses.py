@@ -265,8 +265,8 @@ def _chain_batch(length: int = 11) -> dict[str, np.ndarray]:
     goal = np.array([[g] for _, g in pairs], dtype=np.float32)
     reached = (state == goal).astype(np.float32).ravel()
     return {
-        "observation": state,
-        "next_observation": np.minimum(state + 1, length - 1),
+        "state": state,
+        "next_state": np.minimum(state + 1, length - 1),
         "goal": goal,
         "reward": reached - 1.0,
         "mask": 1.0 - reached,
@@ -301,10 +301,10 @@ class _ToySource:
         n = 32
         observation = rng.integers(0, 8, size=(n, 1)).astype(np.float32)
         self.subgoal_batch = {
-            "observation": observation,
+            "state": observation,
             "goal": observation + 3,
             "subgoal": observation + 2,
-            "subgoal_observation": observation + 2,
+            "subgoal_state": observation + 2,
         }
 
     def sample_value_batch(self, batch_size, gamma):

@@ -193,7 +193,8 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
 
         :param batch_size: Number of transitions
         :param gamma: Discount of the geometric future-goal offsets
-        :return: ``observation``, ``next_observation``, ``goal``, ``reward`` (0 reached, -1 otherwise) and
+        :return: ``state`` and ``next_state`` (``[observation, achieved_goal]``, see ``TrajectoryStore.states``),
+            ``goal``, ``reward`` (0 reached, -1 otherwise) and
             ``mask`` (0 reached, 1 otherwise); success is tested on the current state, as in the reference
         """
         store = self.trajectories
@@ -202,8 +203,8 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         goals = store.achieved_goals[goal_indices]
         reached = self.goal_reached(store.achieved_goals[indices], goals).astype(np.float32)
         return {
-            "observation": store.observations[indices],
-            "next_observation": store.observations[indices + 1],
+            "state": store.states(indices),
+            "next_state": store.states(indices + 1),
             "goal": goals,
             "reward": reached - 1.0,
             "mask": 1.0 - reached,
@@ -215,17 +216,17 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
 
         :param batch_size: Number of tuples
         :param subgoal_steps: The subgoal horizon k
-        :return: ``observation``, ``goal``, ``subgoal`` (goal space target) and ``subgoal_observation`` (the state
-            whose achieved goal is the target, for the advantage of Eq. 14)
+        :return: ``state`` (``[observation, achieved_goal]``), ``goal``, ``subgoal`` (goal space target) and
+            ``subgoal_state`` (the state whose achieved goal is the target, for the advantage of Eq. 14)
         """
         store = self.trajectories
         indices = store.sample_transition_indices(batch_size)
         goal_indices, subgoal_indices = store.sample_subgoal_targets(indices, subgoal_steps)
         return {
-            "observation": store.observations[indices],
+            "state": store.states(indices),
             "goal": store.achieved_goals[goal_indices],
             "subgoal": store.achieved_goals[subgoal_indices],
-            "subgoal_observation": store.observations[subgoal_indices],
+            "subgoal_state": store.states(subgoal_indices),
         }
 
 

@@ -36,6 +36,16 @@ class TrajectoryStore:
     def achieved_goals(self) -> np.ndarray:
         return self._achieved_goals[: self.n_states]
 
+    def states(self, indices: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """
+        Inputs of V and the subgoal policy: ``[observation, achieved_goal]`` of the stored states. The achieved
+        goal is appended because some observations leave it out (AntMaze's omits the torso xy).
+
+        :param indices: Rows (default: all stored states).
+        :return: Array (len(indices), observation_dim + goal_dim).
+        """
+        return np.concatenate([self.observations[indices], self.achieved_goals[indices]], axis=-1)
+
     def _reserve(self, n_new: int) -> None:
         needed = self.n_states + n_new
         capacity = len(self._observations)

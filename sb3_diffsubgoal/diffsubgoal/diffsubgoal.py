@@ -38,6 +38,21 @@ SelfDiffSubgoal = TypeVar("SelfDiffSubgoal", bound="DiffSubgoal")
 SubgoalState = tuple[np.ndarray, np.ndarray]
 
 
+def high_level_state(observation: dict[str, Any]) -> Any:
+    """
+    Input of V(s, g) and of the subgoal policy: ``[observation, achieved_goal]``, flattened per row. The achieved
+    goal is appended because observations may leave it out (AntMaze's omits the torso xy).
+
+    :param observation: Batched dict observation (numpy arrays or torch tensors) with ``observation`` and
+        ``achieved_goal``.
+    :return: Array or tensor (batch, observation_dim + goal_dim).
+    """
+    parts = (observation["observation"], observation["achieved_goal"])
+    if isinstance(parts[0], th.Tensor):
+        return th.cat([part.flatten(1) for part in parts], dim=1)
+    return np.concatenate([np.asarray(part).reshape(len(part), -1) for part in parts], axis=1)
+
+
 class DiffSubgoal(SAC):
     """
     Goal-reaching policy learning from non-expert, action-free observations with diffusion subgoal guidance
@@ -356,13 +371,14 @@ class DiffSubgoal(SAC):
         goal_dim = int(np.prod(space["achieved_goal"].shape))
         action_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
 
-        self.value_net = GoalValueNetwork(observation_dim, goal_dim, self.value_net_arch).to(self.device)
-        self.value_net_target = GoalValueNetwork(observation_dim, goal_dim, self.value_net_arch).to(self.device)
+        state_dim = observation_dim + goal_dim  # V and pi_h see [observation, achieved_goal] (high_level_state)
+        self.value_net = GoalValueNetwork(state_dim, goal_dim, self.value_net_arch).to(self.device)
+        self.value_net_target = GoalValueNetwork(state_dim, goal_dim, self.value_net_arch).to(self.device)
         self.value_net_target.load_state_dict(self.value_net.state_dict())
         self.value_net_target.requires_grad_(False)
         self.value_optimizer = th.optim.Adam(self.value_net.parameters(), lr=self.subgoal_learning_rate)
         self.subgoal_policy = DiffusionSubgoalPolicy(
-            observation_dim,
+            state_dim,
             goal_dim,
             self.subgoal_net_arch,
             n_diffusion_steps=self.n_diffusion_steps,
@@ -463,14 +479,14 @@ class DiffSubgoal(SAC):
     def _subgoals_ready(self) -> bool:
         return self._pretrained or self._n_subgoal_updates >= self.min_online_subgoal_updates
 
-    def _propose_subgoals(self, observation: np.ndarray, desired_goal: np.ndarray, deterministic: bool) -> np.ndarray:
+    def _propose_subgoals(self, state: np.ndarray, desired_goal: np.ndarray, deterministic: bool) -> np.ndarray:
         if not self._subgoals_ready():
             return desired_goal.astype(np.float32)
         generator = None
         if deterministic:
             generator = th.Generator(device=self.device).manual_seed(self.subgoal_seed)
         subgoals = self.subgoal_policy.predict_subgoal(
-            th.as_tensor(observation.reshape(len(observation), -1), dtype=th.float32, device=self.device),
+            th.as_tensor(state, dtype=th.float32, device=self.device),
             th.as_tensor(desired_goal.reshape(len(desired_goal), -1), dtype=th.float32, device=self.device),
             n_samples=self.n_subgoal_samples,
             generator=generator,
@@ -496,7 +512,7 @@ class DiffSubgoal(SAC):
             refresh |= np.asarray(episode_start, dtype=bool)
         if refresh.any():
             subgoals[refresh] = self._propose_subgoals(
-                observation["observation"][refresh], observation["desired_goal"][refresh], deterministic
+                high_level_state(observation)[refresh], observation["desired_goal"][refresh], deterministic
             )
         return subgoals, np.where(refresh, 1, age + 1)
 
@@ -543,7 +559,7 @@ class DiffSubgoal(SAC):
         :return: Subgoals, shaped like ``observation["desired_goal"]``
         """
         batch, batched = self._as_batch(observation)
-        subgoals = self._propose_subgoals(batch["observation"], batch["desired_goal"], deterministic)
+        subgoals = self._propose_subgoals(high_level_state(batch), batch["desired_goal"], deterministic)
         return subgoals if batched else subgoals[0]
 
     def _sample_action(
@@ -682,8 +698,8 @@ class DiffSubgoal(SAC):
             goals = observations["desired_goal"].flatten(1).float()
             with th.no_grad():
                 reward_i = intrinsic_reward(
-                    self.value_net.value(observations["observation"].flatten(1).float(), goals),
-                    self.value_net.value(next_observations["observation"].flatten(1).float(), goals),
+                    self.value_net.value(high_level_state(observations).float(), goals),
+                    self.value_net.value(high_level_state(next_observations).float(), goals),
                 )
             guidance_loss = guidance_critic_loss(self.guidance_critic(observations, data.actions)[0].reshape(-1), reward_i)
             self.guidance_critic.optimizer.zero_grad()

@@ -84,16 +84,16 @@ class SubgoalTrainer:
     def fit_normalizers(self, store: TrajectoryStore) -> None:
         """Set the input statistics and goal bounds of both models from the stored trajectories."""
         for module in (self.value_net, self.value_net_target, self.subgoal_policy):
-            module.observation_normalizer.fit(store.observations)
+            module.observation_normalizer.fit(store.states())
             module.goal_normalizer.fit(store.achieved_goals)
 
     def train_value(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         """One expectile-regression step on V, then a Polyak update of its target."""
         data = self._to_torch(batch)
         with th.no_grad():
-            target_values = self.value_net_target(data["observation"], data["goal"])
-            target_next_values = self.value_net_target(data["next_observation"], data["goal"])
-        values = self.value_net(data["observation"], data["goal"])
+            target_values = self.value_net_target(data["state"], data["goal"])
+            target_next_values = self.value_net_target(data["next_state"], data["goal"])
+        values = self.value_net(data["state"], data["goal"])
         loss = goal_value_loss(
             values, target_values, target_next_values, data["reward"], data["mask"], self.gamma, self.expectile
         )
@@ -108,11 +108,11 @@ class SubgoalTrainer:
         data = self._to_torch(batch)
         policy = self.subgoal_policy
         with th.no_grad():
-            advantage = self.value_net.value(data["subgoal_observation"], data["goal"]) - self.value_net.value(
-                data["observation"], data["goal"]
+            advantage = self.value_net.value(data["subgoal_state"], data["goal"]) - self.value_net.value(
+                data["state"], data["goal"]
             )
         target = policy.goal_normalizer(data["subgoal"])
-        condition = policy.condition(data["observation"], data["goal"])
+        condition = policy.condition(data["state"], data["goal"])
         step = th.randint(0, policy.n_diffusion_steps, (len(target),), device=self.device)
         noise = th.randn_like(target)
         predicted_noise = policy.predict_noise(policy.add_noise(target, step, noise), step, condition)
