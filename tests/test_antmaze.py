@@ -125,3 +125,39 @@ def test_shipped_controller_follows_waypoints():
     # trials the export did not measure (it used seeds 0..199)
     metrics = evaluate_waypoint_following(controller, n_waypoints=20, seed=10_000)
     assert metrics["success_rate"] >= 0.8 and metrics["flip_rate"] <= 0.2
+
+
+def test_high_level_sees_the_ant_position(untrained_controller):
+    """AntMaze observations omit the torso xy: V and the subgoal policy must get it from the achieved goal."""
+    import torch as th
+
+    from sb3_diffsubgoal import DiffSubgoal
+    from sb3_diffsubgoal.diffsubgoal.diffsubgoal import high_level_state
+
+    _, path = untrained_controller
+    dataset = generate_dataset("AntMaze_UMaze-v5", n_steps=300, seed=2, progress_bar=False, controller_path=str(path))
+    env = make_goal_env("AntMaze_UMaze-v5", include_cfrc_ext_in_observation=False, max_episode_steps=50)
+    model = DiffSubgoal(
+        "MultiInputPolicy",
+        env,
+        offline_dataset=dataset,
+        pretrain_steps=20,
+        pretrain_batch_size=32,
+        buffer_size=1000,
+        value_net_arch=(16,),
+        subgoal_net_arch=(16,),
+        policy_kwargs=dict(net_arch=[16]),
+        n_subgoal_samples=4,
+        seed=0,
+    )
+    model.learn(0)
+    obs, _ = env.reset(seed=0)
+    # same body state and goal, the ant elsewhere (the visited point farthest away, inside the data's bounds)
+    farthest = dataset.achieved_goal[np.argmax(np.linalg.norm(dataset.achieved_goal - obs["achieved_goal"], axis=1))]
+    moved = {**obs, "achieved_goal": farthest.astype(obs["achieved_goal"].dtype)}
+    batch = {key: np.stack([obs[key], moved[key]]) for key in obs}
+    with th.no_grad():
+        values = model.value_net.value(th.as_tensor(high_level_state(batch), dtype=th.float32), th.zeros(2, 2))
+    assert not th.isclose(values[0], values[1])
+    assert not np.allclose(model.predict_subgoal(obs), model.predict_subgoal(moved))
+    env.close()
