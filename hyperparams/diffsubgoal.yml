@@ -132,7 +132,7 @@ FrankaKitchenGoal-v1:
   policy_kwargs: "dict(net_arch=[256, 256])"
 
 # AntMaze: 27-D observations (no contact forces, the D4RL state without xy), the dataset made by the learned
-# waypoint controller (sb3_diffsubgoal/data/ant_waypoint_controller.zip; 1M steps take ~15 min to generate).
+# waypoint controller (sb3_diffsubgoal/data/ant_waypoint_controller.zip; 1M steps take 11-30 min to generate).
 AntMaze_UMaze-v5:
   n_timesteps: !!float 3e5
   policy: MultiInputPolicy
