@@ -1,5 +1,6 @@
 """
-Train SB3 SAC+HER or DiffSubgoal on a PointMaze env and record the evaluation success rate along training.
+Train SB3 SAC+HER or DiffSubgoal on a goal env (PointMaze by default; any env with a dataset generator) and record
+the evaluation success rate along training.
 
 Both algorithms get the same env, networks, batch size, learning starts, seed and step budget. One run per call;
 ``benchmarks/report.py`` gathers the JSON files into ``benchmark.md``.
@@ -79,8 +80,9 @@ def main() -> None:
     th.set_num_threads(1)
     os.makedirs(args.out_dir, exist_ok=True)
 
-    env = make_goal_env(args.env, continuing_task=False)
-    eval_env = Monitor(make_goal_env(args.env, continuing_task=False))
+    env_kwargs = {"continuing_task": False} if args.env.startswith(("PointMaze", "AntMaze")) else {}  # end at the goal
+    env = make_goal_env(args.env, **env_kwargs)
+    eval_env = Monitor(make_goal_env(args.env, **env_kwargs))
     eval_env.reset(seed=10_000 + args.seed)
     model = build_model(args, env)
 

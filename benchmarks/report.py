@@ -25,7 +25,8 @@ def load_results(folder: str) -> dict[str, dict[str, list[dict]]]:
     for path in sorted(glob.glob(os.path.join(folder, "*.json"))):
         with open(path) as handle:
             run = json.load(handle)
-        grouped[run["env"]][run["algo"]].append(run)
+        if "algo" in run and "env" in run:  # other JSON files here (dataset survey, ablations) are not training runs
+            grouped[run["env"]][run["algo"]].append(run)
     return grouped
 
 
