@@ -10,7 +10,6 @@ from __future__ import annotations
 import copy
 import functools
 import os
-from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -20,19 +19,10 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
+from sb3_diffsubgoal.datasets.generators.pointmaze import is_wall
 from sb3_diffsubgoal.envs import register_robotics_envs
 
 WALL_COLOR = "0.55"
-
-
-def _is_wall(cell: Any) -> bool:
-    """
-    Whether a maze map entry is a wall.
-
-    :param cell: An entry of ``maze_map`` (1 is a wall; 0, "r", "g", "c" are free).
-    :return: True for a wall.
-    """
-    return not isinstance(cell, str) and cell == 1
 
 
 def draw_maze(ax: Axes, maze_map: list[list], scaling: float = 1.0) -> None:
@@ -48,7 +38,7 @@ def draw_maze(ax: Axes, maze_map: list[list], scaling: float = 1.0) -> None:
     n_rows, n_cols = len(maze_map), len(maze_map[0])
     for i, row in enumerate(maze_map):
         for j, cell in enumerate(row):
-            if _is_wall(cell):
+            if is_wall(cell):
                 x = j * scaling - n_cols * scaling / 2
                 y = n_rows * scaling / 2 - (i + 1) * scaling
                 ax.add_patch(Rectangle((x, y), scaling, scaling, facecolor=WALL_COLOR, edgecolor="0.4", linewidth=0.5))

@@ -21,6 +21,9 @@ TINY = dict(
     learning_starts=100,
     seed=0,
 )
+# Smaller still, for envs with short (40-50 step) episodes: 16-wide nets, 20 pretraining steps, warm-up 50
+MICRO = {**TINY, "buffer_size": 5000, "value_net_arch": (16,), "subgoal_net_arch": (16,)}
+MICRO.update(learning_starts=50, pretrain_steps=20, pretrain_batch_size=32)
 
 
 def make_env():

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from helpers import MICRO
 from stable_baselines3 import SAC
 
 from sb3_diffsubgoal.common.wrappers import make_goal_env
@@ -137,19 +138,7 @@ def test_high_level_sees_the_ant_position(untrained_controller):
     _, path = untrained_controller
     dataset = generate_dataset("AntMaze_UMaze-v5", n_steps=300, seed=2, progress_bar=False, controller_path=str(path))
     env = make_goal_env("AntMaze_UMaze-v5", include_cfrc_ext_in_observation=False, max_episode_steps=50)
-    model = DiffSubgoal(
-        "MultiInputPolicy",
-        env,
-        offline_dataset=dataset,
-        pretrain_steps=20,
-        pretrain_batch_size=32,
-        buffer_size=1000,
-        value_net_arch=(16,),
-        subgoal_net_arch=(16,),
-        policy_kwargs=dict(net_arch=[16]),
-        n_subgoal_samples=4,
-        seed=0,
-    )
+    model = DiffSubgoal("MultiInputPolicy", env, offline_dataset=dataset, **MICRO)
     model.learn(0)
     obs, _ = env.reset(seed=0)
     # same body state and goal, the ant elsewhere (the visited point farthest away, inside the data's bounds)

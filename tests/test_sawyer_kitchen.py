@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from helpers import TINY as HELPER_TINY
+from helpers import MICRO
 from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.env_checker import check_env
 
@@ -11,10 +11,6 @@ from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import generate_dataset
 from sb3_diffsubgoal.envs.kitchen import DEFAULT_TASKS, FrankaKitchenGoalEnv, achieved_goal_from_observation
 from sb3_diffsubgoal.envs.sawyer import SUCCESS_RADIUS
-
-# helpers.TINY with smaller nets, pretraining and warm-up (episodes here are 40 steps)
-TINY = {**HELPER_TINY, "buffer_size": 5000, "value_net_arch": (16,), "subgoal_net_arch": (16,)}
-TINY.update(learning_starts=50, pretrain_steps=20, pretrain_batch_size=32)
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +110,7 @@ def test_kitchen_generator_attempts_subtasks_and_completes_some():
 def test_diffsubgoal_and_sac_her_train_on_the_new_envs(env_id):
     dataset = generate_dataset(env_id, n_steps=400, seed=0, progress_bar=False)
     env = make_goal_env(env_id, max_episode_steps=40)
-    model = DiffSubgoal("MultiInputPolicy", env, offline_dataset=dataset, subgoal_steps=15, **TINY)
+    model = DiffSubgoal("MultiInputPolicy", env, offline_dataset=dataset, subgoal_steps=15, **MICRO)
     model.learn(150)
     assert model.num_timesteps == 150 and model._pretrained
     subgoal = model.predict_subgoal(env.reset(seed=0)[0])
