@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -16,15 +17,15 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import VecEnv, is_vecenv_wrapped
 from torch.nn import functional as F
 
 from sb3_diffsubgoal.common.atomic import AtomicSaves
 from sb3_diffsubgoal.common.buffers import DiffSubgoalHerReplayBuffer, GoalReplayBufferSamples
-from sb3_diffsubgoal.common.guards import check_finite_metrics, check_finite_parameters
+from sb3_diffsubgoal.common.guards import check_finite_parameters
+from sb3_diffsubgoal.common.metrics import TrainingMetrics
 from sb3_diffsubgoal.common.rnd import RND
-from sb3_diffsubgoal.common.utils import high_level_state, linear_schedule_value
+from sb3_diffsubgoal.common.utils import adam_kwargs, fused_polyak_update, high_level_state, linear_schedule_value
 from sb3_diffsubgoal.common.wrappers import VecSuccessInfoWrapper, add_success_info_to_eval_envs
 from sb3_diffsubgoal.datasets import check_dataset_source, load_dataset_source
 from sb3_diffsubgoal.datasets.sources import DatasetSource
@@ -45,6 +46,20 @@ from sb3_diffsubgoal.subgoals.value import GoalValueNetwork
 SelfDiffSubgoal = TypeVar("SelfDiffSubgoal", bound="DiffSubgoal")
 # Env families whose gym.make default keeps an episode going after the goal is reached
 CONTINUING_BY_DEFAULT = ("PointMaze", "AntMaze")
+
+
+@contextmanager
+def _frozen(network: th.nn.Module) -> Iterator[None]:
+    """No weight gradients for ``network`` inside the block (inputs still get theirs): SAC's actor loss does not
+    train the critics, so computing their weight gradients there is wasted work."""
+    parameters = [parameter for parameter in network.parameters() if parameter.requires_grad]
+    for parameter in parameters:
+        parameter.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for parameter in parameters:
+            parameter.requires_grad_(True)
 
 
 class DiffSubgoal(AtomicSaves, SAC):
@@ -121,9 +136,10 @@ class DiffSubgoal(AtomicSaves, SAC):
         finished online episodes are added to it). None: only when there is no offline dataset
     :param goal_threshold: Distance at which a goal counts as reached; None uses the env's ``compute_reward``
     :param subgoal_seed: Seed of the subgoal noise used by deterministic predictions
-    :param check_finite: Stop training with :class:`~sb3_diffsubgoal.common.guards.NonFiniteTrainingError` at the
-        first NaN or infinite loss (every update) or parameter (after every ``train`` call and every pretraining
-        logging interval), naming the network and the update
+    :param check_finite: Stop training with :class:`~sb3_diffsubgoal.common.guards.NonFiniteTrainingError` at a NaN
+        or infinite loss (checked after every ``train`` call online, every logging interval in pretraining) or
+        parameter (every ``parameter_check_interval`` online updates and every pretraining logging interval), naming
+        the network and the first bad update
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
     """
 
@@ -135,6 +151,8 @@ class DiffSubgoal(AtomicSaves, SAC):
     min_online_subgoal_updates: ClassVar[int] = 1000
     # Online subgoal training refits the input statistics of V and pi_h every this many updates
     normalizer_refit_interval: ClassVar[int] = 5000
+    # With check_finite, the parameters are checked every this many online updates (the losses at every update)
+    parameter_check_interval: ClassVar[int] = 1000
 
     def __init__(
         self,
@@ -323,11 +341,13 @@ class DiffSubgoal(AtomicSaves, SAC):
         self.value_net_target = GoalValueNetwork(state_dim, goal_dim, self.value_net_arch).to(self.device)
         self.value_net_target.load_state_dict(self.value_net.state_dict())
         self.value_net_target.requires_grad_(False)
-        self.value_optimizer = th.optim.Adam(self.value_net.parameters(), lr=self.subgoal_learning_rate)
+        self.value_optimizer = th.optim.Adam(self.value_net.parameters(), lr=self.subgoal_learning_rate, **adam_kwargs())
         self.subgoal_policy = DiffusionSubgoalPolicy(
             state_dim, goal_dim, self.subgoal_net_arch, n_diffusion_steps=self.n_diffusion_steps, **self.subgoal_policy_kwargs
         ).to(self.device)
-        self.subgoal_optimizer = th.optim.Adam(self.subgoal_policy.parameters(), lr=self.subgoal_learning_rate)
+        self.subgoal_optimizer = th.optim.Adam(
+            self.subgoal_policy.parameters(), lr=self.subgoal_learning_rate, **adam_kwargs()
+        )
         self.rnd = RND(observation_dim + action_dim, **self.rnd_kwargs).to(self.device)
         self._subgoal_trainer = SubgoalTrainer(
             self.value_net,
@@ -549,22 +569,22 @@ class DiffSubgoal(AtomicSaves, SAC):
             optimizers.append(self.ent_coef_optimizer)
         self._update_learning_rate(optimizers)
 
-        metrics: dict[str, list[float]] = {}
+        metrics = TrainingMetrics()
         for gradient_step in range(gradient_steps):
-            step_metrics = self._train_low_level(batch_size, update_index=self._n_updates + gradient_step)
+            update_index = self._n_updates + gradient_step
+            step_metrics = self._train_low_level(batch_size, update_index)
             if self.online_subgoal_training and self.replay_buffer.trajectories.n_states > 0:
                 step_metrics.update(self._train_subgoal_models(batch_size))
-            if self.check_finite:
-                check_finite_metrics(step_metrics, self._n_updates + gradient_step, "online")
-            for key, value in step_metrics.items():
-                metrics.setdefault(key, []).append(value)
+            metrics.add(update_index, step_metrics)
+        means = metrics.read("online" if self.check_finite else None)  # one host copy per call
+        checked_until = self._n_updates // self.parameter_check_interval
         self._n_updates += gradient_steps
-        if self.check_finite:
+        if self.check_finite and self._n_updates // self.parameter_check_interval > checked_until:
             check_finite_parameters(self._trained_networks(), self._n_updates, "online")
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        for key, values in metrics.items():
-            self.logger.record(f"train/{key}", float(np.mean(values)))
+        for key, value in means.items():
+            self.logger.record(f"train/{key}", value)
 
     def _trained_networks(self) -> dict[str, th.nn.Module | th.Tensor | None]:
         """The networks the online updates change, by name (for the finiteness guard)."""
@@ -587,29 +607,34 @@ class DiffSubgoal(AtomicSaves, SAC):
         self._n_subgoal_updates += 1
         return self._subgoal_trainer.train_step(self.replay_buffer, batch_size)
 
-    def _train_low_level(self, batch_size: int, update_index: int) -> dict[str, float]:
+    def _train_low_level(self, batch_size: int, update_index: int) -> dict[str, th.Tensor | float]:
         """
         One update of the low-level SAC on a HER batch, with the guidance critic and the optional RND bonus.
 
         :param batch_size: Minibatch size
         :param update_index: Index of this update since the start (target updates and the guidance schedule)
-        :return: The metrics of this step
+        :return: The metrics of this step (0-d tensors, read by ``train`` once per call)
         """
         data = self.replay_buffer.sample(batch_size)  # HER-relabelled goals, 0 / -1 rewards (section 3)
         observations, next_observations, rewards = data.observations, data.next_observations, data.rewards
-        metrics: dict[str, float] = {}
+        metrics: dict[str, th.Tensor | float] = {}
+        guided = self._subgoals_ready()
+        if guided:
+            guidance_observations, guidance_next_observations = self._guidance_observations(data)
 
         # RND bonus on (s', a), added to the rewards of the SAC critic target (Eq. 15)
         if self.rnd_coef > 0:
             rnd_input = th.cat([next_observations["observation"].flatten(1).float(), data.actions], dim=1)
             bonus = self.rnd.bonus(rnd_input).reshape(-1, 1)
             rewards = rewards + self.rnd_coef * bonus
-            metrics.update(rnd_loss=self.rnd.update(rnd_input), rnd_bonus=bonus.mean().item())
+            metrics.update(rnd_loss=self.rnd.update(rnd_input), rnd_bonus=bonus.mean())
 
-        # Actions of the current policy and the entropy coefficient alpha (SAC)
+        # Actions of the current policy a ~ pi(. | s, g), and mu(s, g_sub) for the guidance term (one actor forward)
         if self.use_sde:
             self.actor.reset_noise()
-        actions_pi, log_prob = self.actor.action_log_prob(observations)
+        actions_pi, log_prob, guidance_actions = self._policy_actions(
+            observations, guidance_observations if guided and self.guidance_goal == "pursued_subgoal" else None
+        )
         log_prob = log_prob.reshape(-1)
         ent_coef, ent_metrics = self._entropy_coef(log_prob)
         metrics.update(ent_metrics)
@@ -626,7 +651,7 @@ class DiffSubgoal(AtomicSaves, SAC):
         self.critic.optimizer.zero_grad()
         critic_loss.backward()
         self.critic.optimizer.step()
-        metrics["critic_loss"] = critic_loss.item()
+        metrics["critic_loss"] = critic_loss.detach()
 
         # Exploration guidance (Eq. 13): the guidance critic Q_g(s, g_sub, a) regresses the intrinsic reward
         # r_i = 2 sigma(V̄(s', g_sub) - V̄(s, g_sub)) - 1 of the subgoal g_sub pursued at that step, and the actor term
@@ -634,41 +659,63 @@ class DiffSubgoal(AtomicSaves, SAC):
         # the batch's (HER-relabelled) goal and the sampled action a ~ pi(. | s, g) instead.
         guidance_coef = 0.0
         guidance_value = th.zeros_like(log_prob)
-        if self._subgoals_ready():
-            guidance_observations, guidance_next_observations = self._guidance_observations(data)
+        if guided:
             goals = guidance_observations["desired_goal"].flatten(1).float()
-            with th.no_grad():
-                reward_i = intrinsic_reward(
-                    self.value_net.value(high_level_state(guidance_observations), goals),
-                    self.value_net.value(high_level_state(guidance_next_observations), goals),
-                )
+            with th.no_grad():  # V̄(s, g_sub) and V̄(s', g_sub) in one forward
+                states = th.cat([high_level_state(guidance_observations), high_level_state(guidance_next_observations)])
+                values = self.value_net.value(states, th.cat([goals, goals]))
+                reward_i = intrinsic_reward(values[:batch_size], values[batch_size:])
             predicted_reward = self.guidance_critic(guidance_observations, data.actions)[0].reshape(-1)
             guidance_loss = guidance_critic_loss(predicted_reward, reward_i)
             self.guidance_critic.optimizer.zero_grad()
             guidance_loss.backward()
             self.guidance_critic.optimizer.step()
             guidance_coef = self.guidance_coef(update_index)
-            if self.guidance_goal == "relabelled_goal":
+            if guidance_actions is None:  # relabelled_goal: the sampled action
                 guidance_actions = actions_pi
-            else:
-                guidance_actions = self.actor(guidance_observations, deterministic=True)
-            guidance_value = self.guidance_critic(guidance_observations, guidance_actions)[0].reshape(-1)
-            metrics.update(guidance_loss=guidance_loss.item(), intrinsic_reward=reward_i.mean().item())
+            with _frozen(self.guidance_critic):
+                guidance_value = self.guidance_critic(guidance_observations, guidance_actions)[0].reshape(-1)
+            metrics.update(guidance_loss=guidance_loss.detach(), intrinsic_reward=reward_i.mean())
         metrics["guidance_coef"] = guidance_coef
 
-        # Actor: mean[alpha log pi(a | s, g) - min_k Q_k(s, g, a) - c Q_g(s, g_sub, mu(s, g_sub))], a ~ pi (Eq. 13)
-        min_q_pi = th.min(th.cat(self.critic(observations, actions_pi), dim=1), dim=1)[0]
+        # Actor: mean[alpha log pi(a | s, g) - min_k Q_k(s, g, a) - c Q_g(s, g_sub, mu(s, g_sub))], a ~ pi (Eq. 13).
+        # The critics are frozen here: the actor loss needs their input gradients, not their weight gradients.
+        with _frozen(self.critic):
+            min_q_pi = th.min(th.cat(self.critic(observations, actions_pi), dim=1), dim=1)[0]
         actor_loss = guided_actor_loss(log_prob, min_q_pi, guidance_value, ent_coef, guidance_coef)
         self.actor.optimizer.zero_grad()
         actor_loss.backward()
         self.actor.optimizer.step()
-        metrics["actor_loss"] = actor_loss.item()
+        metrics["actor_loss"] = actor_loss.detach()
 
         # Polyak update of the SAC target critics
         if update_index % self.target_update_interval == 0:
-            polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+            fused_polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+            fused_polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
         return metrics
+
+    def _policy_actions(
+        self, observations: dict[str, th.Tensor], guidance_observations: dict[str, th.Tensor] | None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        """
+        a ~ pi(. | s, g) with its log-probability, and (when ``guidance_observations`` are given) the deterministic
+        action mu(s, g_sub); both from one actor forward over the two batches stacked.
+
+        :return: ``(actions, log_prob, deterministic guidance actions or None)``
+        """
+        if guidance_observations is None or self.use_sde:
+            actions_pi, log_prob = self.actor.action_log_prob(observations)
+            guidance_actions = None if guidance_observations is None else self.actor(guidance_observations, deterministic=True)
+            return actions_pi, log_prob, guidance_actions
+        batch_size = len(observations["desired_goal"])
+        stacked = {key: th.cat([observations[key], guidance_observations[key]]) for key in observations}
+        mean_actions, log_std, _ = self.actor.get_action_dist_params(stacked)
+        distribution = self.actor.action_dist
+        guidance_actions = distribution.actions_from_params(
+            mean_actions[batch_size:], log_std[batch_size:], deterministic=True
+        )
+        actions_pi, log_prob = distribution.log_prob_from_params(mean_actions[:batch_size], log_std[:batch_size])
+        return actions_pi, log_prob, guidance_actions
 
     def _guidance_observations(self, data: GoalReplayBufferSamples) -> tuple[dict[str, th.Tensor], dict[str, th.Tensor]]:
         """Observations and next observations of the guidance critic: their goal is g_sub (or the batch goal)."""
@@ -678,17 +725,17 @@ class DiffSubgoal(AtomicSaves, SAC):
         goal = data.pursued_goals.to(data.observations["desired_goal"].dtype)
         return {**data.observations, "desired_goal": goal}, {**data.next_observations, "desired_goal": goal}
 
-    def _entropy_coef(self, log_prob: th.Tensor) -> tuple[th.Tensor, dict[str, float]]:
+    def _entropy_coef(self, log_prob: th.Tensor) -> tuple[th.Tensor, dict[str, th.Tensor]]:
         """Current SAC entropy coefficient, after one step on its loss when it is learned."""
         if self.ent_coef_optimizer is None or self.log_ent_coef is None:
-            return self.ent_coef_tensor, {"ent_coef": self.ent_coef_tensor.item()}
+            return self.ent_coef_tensor, {"ent_coef": self.ent_coef_tensor}
         ent_coef = th.exp(self.log_ent_coef.detach())
         assert isinstance(self.target_entropy, float)
         ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
         self.ent_coef_optimizer.zero_grad()
         ent_coef_loss.backward()
         self.ent_coef_optimizer.step()
-        return ent_coef, {"ent_coef": ent_coef.item(), "ent_coef_loss": ent_coef_loss.item()}
+        return ent_coef, {"ent_coef": ent_coef, "ent_coef_loss": ent_coef_loss.detach()}
 
     # ------------------------------------------------------------------ SB3 plumbing
     def learn(

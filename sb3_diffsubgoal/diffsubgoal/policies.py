@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
+import torch as th
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import CombinedExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.sac.policies import SACPolicy
+
+from sb3_diffsubgoal.common.utils import adam_kwargs
 
 
 class DiffSubgoalPolicy(SACPolicy):
@@ -20,6 +23,11 @@ class DiffSubgoalPolicy(SACPolicy):
 
     guidance_critic: ContinuousCritic
 
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        if kwargs.get("optimizer_class", th.optim.Adam) is th.optim.Adam:
+            kwargs["optimizer_kwargs"] = adam_kwargs(kwargs.get("optimizer_kwargs"))  # fused Adam unless chosen
+        super().__init__(*args, **kwargs)
+
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         guidance_kwargs = self._update_features_extractor({**self.critic_kwargs, "n_critics": 1}, None)
@@ -31,6 +39,10 @@ class DiffSubgoalPolicy(SACPolicy):
         )
 
     def set_training_mode(self, mode: bool) -> None:
+        # SB3 calls this at every predict and train call; walking every module each time costs more than a small
+        # network's forward, so it only runs when a network is in the other mode
+        if all(module.training == mode for module in (self, self.actor, self.critic, self.guidance_critic)):
+            return
         super().set_training_mode(mode)
         self.guidance_critic.set_training_mode(mode)
 

@@ -90,6 +90,7 @@ class DiffusionSubgoalPolicy(nn.Module):
     betas: th.Tensor
     alphas: th.Tensor
     alpha_bars: th.Tensor
+    step_embeddings: th.Tensor
 
     def __init__(
         self,
@@ -112,6 +113,17 @@ class DiffusionSubgoalPolicy(nn.Module):
         self.register_buffer("betas", betas)
         self.register_buffer("alphas", 1.0 - betas)
         self.register_buffer("alpha_bars", th.cumprod(1.0 - betas, dim=0))
+        # Constants of the reverse chain, computed once: the step embeddings and, per step index, the coefficients
+        # of x_{i-1} = (x_i - beta_i / sqrt(1 - alpha_bar_i) eps) / sqrt(alpha_i) + sigma_i z (same float32 values
+        # as computing them from the buffers at every step)
+        steps = th.arange(n_diffusion_steps)
+        self.register_buffer("step_embeddings", sinusoidal_embedding(steps, time_embedding_dim), persistent=False)
+        alpha_bars = self.alpha_bars
+        self._noise_coefs = [(betas[i] / (1.0 - alpha_bars[i]).sqrt()).item() for i in steps.tolist()]
+        self._alpha_sqrts = [self.alphas[i].sqrt().item() for i in steps.tolist()]
+        self._posterior_stds = [0.0] + [
+            (betas[i] * (1.0 - alpha_bars[i - 1]) / (1.0 - alpha_bars[i])).sqrt().item() for i in steps.tolist()[1:]
+        ]
         input_dim = goal_dim + time_embedding_dim + state_dim + goal_dim
         self.noise_predictor = build_mlp(input_dim, goal_dim, net_arch, activation_fn)
 
@@ -128,8 +140,7 @@ class DiffusionSubgoalPolicy(nn.Module):
         :param condition: (B, C) from :meth:`condition`
         :return: predicted noise (B, G)
         """
-        embedding = sinusoidal_embedding(step, self.time_embedding_dim)
-        return self.noise_predictor(th.cat([noisy_subgoal, embedding, condition], dim=-1))
+        return self.noise_predictor(th.cat([noisy_subgoal, self.step_embeddings[step], condition], dim=-1))
 
     def add_noise(self, subgoal: th.Tensor, step: th.Tensor, noise: th.Tensor) -> th.Tensor:
         """Forward process ``x_i = sqrt(alpha_bar_i) x_0 + sqrt(1 - alpha_bar_i) eps`` (normalised coordinates)."""
@@ -158,13 +169,11 @@ class DiffusionSubgoalPolicy(nn.Module):
 
         x = draw(0)
         for index in reversed(range(self.n_diffusion_steps)):
-            step = th.full((batch_size,), index, device=condition.device, dtype=th.long)
-            beta, alpha, alpha_bar = self.betas[index], self.alphas[index], self.alpha_bars[index]
-            predicted_noise = self.predict_noise(x, step, condition)
-            x = (x - beta / (1.0 - alpha_bar).sqrt() * predicted_noise) / alpha.sqrt()
+            embedding = self.step_embeddings[index].expand(batch_size, -1)
+            predicted_noise = self.noise_predictor(th.cat([x, embedding, condition], dim=-1))
+            x = (x - self._noise_coefs[index] * predicted_noise) / self._alpha_sqrts[index]
             if index > 0:
-                posterior_variance = beta * (1.0 - self.alpha_bars[index - 1]) / (1.0 - alpha_bar)
-                x = x + posterior_variance.sqrt() * draw(self.n_diffusion_steps - index)
+                x = x + self._posterior_stds[index] * draw(self.n_diffusion_steps - index)
         return x
 
     @th.no_grad()

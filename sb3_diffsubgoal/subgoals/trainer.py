@@ -8,11 +8,12 @@ from typing import Any, Protocol
 import numpy as np
 import torch as th
 from stable_baselines3.common.logger import Logger
-from stable_baselines3.common.utils import polyak_update
 from tqdm.auto import tqdm
 
-from sb3_diffsubgoal.common.guards import check_finite_metrics, check_finite_parameters
+from sb3_diffsubgoal.common.guards import check_finite_parameters
+from sb3_diffsubgoal.common.metrics import TrainingMetrics
 from sb3_diffsubgoal.common.trajectories import TrajectoryStore
+from sb3_diffsubgoal.common.utils import fused_polyak_update
 from sb3_diffsubgoal.subgoals.diffusion import (
     DiffusionSubgoalPolicy,
     advantage_weighted_subgoal_loss,
@@ -49,8 +50,8 @@ class SubgoalTrainer:
     :param awr_temperature: AWR temperature beta (paper: 1.0)
     :param subgoal_loss_weight: Weight alpha_w of the advantage-weighted term
     :param device: Torch device
-    :param check_finite: Stop pretraining at the first NaN or infinite loss (every step) or parameter (every
-        logging interval) with :class:`~sb3_diffsubgoal.common.guards.NonFiniteTrainingError`
+    :param check_finite: Stop pretraining with :class:`~sb3_diffsubgoal.common.guards.NonFiniteTrainingError` at a
+        NaN or infinite loss or parameter, checked at every logging interval (the error names the first bad update)
     """
 
     def __init__(
@@ -93,12 +94,16 @@ class SubgoalTrainer:
             module.state_normalizer.fit(store.states())
             module.goal_normalizer.fit(store.achieved_goals)
 
-    def train_value(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
-        """One expectile-regression step on V, then a Polyak update of its target."""
+    def train_value(self, batch: dict[str, np.ndarray]) -> dict[str, th.Tensor]:
+        """One expectile-regression step on V, then a Polyak update of its target (metrics as 0-d tensors)."""
         data = self._to_torch(batch)
-        with th.no_grad():
-            target_values = self.value_net_target(data["state"], data["goal"])
-            target_next_values = self.value_net_target(data["next_state"], data["goal"])
+        batch_size = len(data["state"])
+        with th.no_grad():  # the target network at s and s' in one forward
+            target_both = self.value_net_target(
+                th.cat([data["state"], data["next_state"]]), th.cat([data["goal"], data["goal"]])
+            )
+            target_values = (target_both[0][:batch_size], target_both[1][:batch_size])
+            target_next_values = (target_both[0][batch_size:], target_both[1][batch_size:])
         values = self.value_net(data["state"], data["goal"])
         loss = goal_value_loss(
             values, target_values, target_next_values, data["reward"], data["mask"], self.gamma, self.expectile
@@ -106,17 +111,17 @@ class SubgoalTrainer:
         self.value_optimizer.zero_grad()
         loss.backward()
         self.value_optimizer.step()
-        polyak_update(self.value_net.parameters(), self.value_net_target.parameters(), self.tau)
-        return {"value_loss": loss.item(), "value_mean": ((values[0] + values[1]) / 2).mean().item()}
+        fused_polyak_update(self.value_net.parameters(), self.value_net_target.parameters(), self.tau)
+        return {"value_loss": loss.detach(), "value_mean": ((values[0] + values[1]) / 2).mean().detach()}
 
-    def train_subgoal(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
-        """One step of the high-level loss: L_denoise + alpha_w * advantage-weighted sample error."""
+    def train_subgoal(self, batch: dict[str, np.ndarray]) -> dict[str, th.Tensor]:
+        """One step of the high-level loss: L_denoise + alpha_w * advantage-weighted sample error (metrics as 0-d tensors)."""
         data = self._to_torch(batch)
         policy = self.subgoal_policy
-        with th.no_grad():
-            advantage = self.value_net.value(data["subgoal_state"], data["goal"]) - self.value_net.value(
-                data["state"], data["goal"]
-            )
+        batch_size = len(data["state"])
+        with th.no_grad():  # A = V̄(g_sub, g) - V̄(s, g) (Eq. 14), both values in one forward
+            values = self.value_net.value(th.cat([data["subgoal_state"], data["state"]]), th.cat([data["goal"], data["goal"]]))
+            advantage = values[:batch_size] - values[batch_size:]
         target = policy.goal_normalizer(data["subgoal"])
         condition = policy.condition(data["state"], data["goal"])
         step = th.randint(0, policy.n_diffusion_steps, (len(target),), device=self.device)
@@ -131,13 +136,13 @@ class SubgoalTrainer:
         loss.backward()
         self.subgoal_optimizer.step()
         return {
-            "subgoal_loss": loss.item(),
-            "denoising_loss": loss_denoise.item(),
-            "weighted_subgoal_loss": loss_weighted.item(),
-            "subgoal_advantage": advantage.mean().item(),
+            "subgoal_loss": loss.detach(),
+            "denoising_loss": loss_denoise.detach(),
+            "weighted_subgoal_loss": loss_weighted.detach(),
+            "subgoal_advantage": advantage.mean(),
         }
 
-    def train_step(self, source: TrajectoryBatchSource, batch_size: int) -> dict[str, float]:
+    def train_step(self, source: TrajectoryBatchSource, batch_size: int) -> dict[str, th.Tensor]:
         """One step of each model on fresh batches from ``source``."""
         metrics = self.train_value(source.sample_value_batch(batch_size, self.gamma))
         metrics.update(self.train_subgoal(source.sample_subgoal_batch(batch_size, self.subgoal_steps)))
@@ -166,20 +171,15 @@ class SubgoalTrainer:
         """
         start = time.perf_counter()
         self.fit_normalizers(source.trajectories)
-        window: dict[str, list[float]] = {}
+        window = TrainingMetrics()
         averages: dict[str, Any] = {}
         for step in tqdm(range(1, n_steps + 1), desc="pretraining V and subgoal policy", disable=not progress_bar):
-            step_metrics = self.train_step(source, batch_size)
-            if self.check_finite:
-                check_finite_metrics(step_metrics, step, "pretraining")
-            for key, value in step_metrics.items():
-                window.setdefault(key, []).append(value)
+            window.add(step, self.train_step(source, batch_size))
             if step % log_interval == 0 or step == n_steps:
+                averages = window.read("pretraining" if self.check_finite else None)
                 if self.check_finite:
                     networks = {"value_net": self.value_net, "subgoal_policy": self.subgoal_policy}
                     check_finite_parameters(networks, step, "pretraining")
-                averages = {key: float(np.mean(values)) for key, values in window.items()}
-                window = {}
                 if logger is not None:
                     for key, value in averages.items():
                         logger.record(f"pretrain/{key}", value)
