@@ -44,6 +44,15 @@ from sb3_diffsubgoal.subgoals.trainer import SubgoalTrainer
 from sb3_diffsubgoal.subgoals.value import GoalValueNetwork
 
 SelfDiffSubgoal = TypeVar("SelfDiffSubgoal", bound="DiffSubgoal")
+# The network and batch sizes of the paper (appendix tables), for a GPU: DiffSubgoal(..., **PAPER_SIZES). The
+# constructor's defaults are CPU-sized (V 2x256, batch 256, 10k pretraining steps: about 3 min on one core).
+PAPER_SIZES: dict[str, Any] = {
+    "value_net_arch": (512, 512, 512),
+    "pretrain_batch_size": 1024,
+    "pretrain_steps": 20_000,
+    "batch_size": 1024,
+    "policy_kwargs": {"net_arch": [512, 512, 512]},
+}
 # Env families whose gym.make default keeps an episode going after the goal is reached
 CONTINUING_BY_DEFAULT = ("PointMaze", "AntMaze")
 
@@ -112,7 +121,9 @@ class DiffSubgoal(AtomicSaves, SAC):
     :param subgoal_interval: Env steps between two subgoal proposals (the reference re-plans every step: 1);
         subgoals are also refreshed at episode starts
     :param pretrain_steps: Offline gradient steps of V and of the subgoal policy, run once at the first ``learn``
-    :param pretrain_batch_size: Batch size of the offline models (paper: 1024)
+    :param pretrain_batch_size: Batch size of the offline models (paper: 1024; the CPU-sized defaults of
+        ``pretrain_steps``, ``pretrain_batch_size`` and ``value_net_arch`` are those of the benchmarks, the paper's
+        sizes are :data:`PAPER_SIZES`, meant for a GPU)
     :param value_net_arch: Hidden widths of each value head (paper: 512, 512, 512)
     :param subgoal_net_arch: Hidden widths of the diffusion noise predictor (paper: 256, 256)
     :param subgoal_policy_kwargs: Extra keyword arguments of
@@ -187,9 +198,9 @@ class DiffSubgoal(AtomicSaves, SAC):
         allow_dataset_env_mismatch: bool = False,
         subgoal_steps: int = 25,
         subgoal_interval: int = 1,
-        pretrain_steps: int = 20_000,
-        pretrain_batch_size: int = 1024,
-        value_net_arch: Sequence[int] = (512, 512, 512),
+        pretrain_steps: int = 10_000,
+        pretrain_batch_size: int = 256,
+        value_net_arch: Sequence[int] = (256, 256),
         subgoal_net_arch: Sequence[int] = (256, 256),
         subgoal_policy_kwargs: dict[str, Any] | None = None,
         subgoal_learning_rate: float = 3e-4,
