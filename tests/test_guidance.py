@@ -37,11 +37,16 @@ def _capture(monkeypatch, name: str) -> list[tuple]:
     return calls
 
 
-def _fixed_batch(model, monkeypatch, batch_size: int = 64):
-    """Sample one batch and make the buffer return it on every call."""
+def _fixed_batch(model, monkeypatch, batch_size: int = 64, stored_rewards: bool = False):
+    """
+    Sample one batch and make the buffer return it on every call; without the intrinsic rewards stored at rollout
+    time unless ``stored_rewards`` (then the update reads them instead of computing r_i from V).
+    """
     th.manual_seed(0)
     np.random.seed(0)
     batch = model.replay_buffer.sample(batch_size)
+    if not stored_rewards:
+        batch = batch._replace(intrinsic_rewards=None)
     monkeypatch.setattr(model.replay_buffer, "sample", lambda *args, **kwargs: batch)
     return batch
 
@@ -86,6 +91,62 @@ def test_guidance_critic_regresses_the_reward_of_the_pursued_subgoal(model, monk
     assert not th.allclose(first, relabelled_value, atol=1e-4)  # the relabelled goal would give other values
     assert not th.allclose(first, second, atol=1e-4)  # so a swap is visible
     assert critic_inputs and all(th.equal(obs["desired_goal"].float(), subgoal) for obs in critic_inputs)
+
+
+def _fresh_intrinsic_rewards(model, observations, next_observations, goal):
+    with th.no_grad():
+        value = model.value_net.value(high_level_state(observations), goal.float())
+        next_value = model.value_net.value(high_level_state(next_observations), goal.float())
+    assert (next_value - value).abs().max() > 1e-3  # else a swapped V(s), V(s') would go unnoticed
+    return 2 * th.sigmoid(next_value - value) - 1
+
+
+def test_intrinsic_rewards_stored_at_rollout_are_those_of_the_stored_rows(model):
+    """
+    With a frozen V (dataset, no online subgoal training) r_i is computed when a transition is stored. Catches a value
+    stored in the wrong row, on the env goal instead of the subgoal, with V(s) and V(s') swapped, or on the next
+    reset observation instead of the terminal one.
+    """
+    buffer = model.replay_buffer
+    assert model._intrinsic_rewards_at_rollout()
+    rows = np.arange(buffer.pos)
+    stored = th.as_tensor(buffer.intrinsic_rewards[rows, 0])
+    observations = {key: th.as_tensor(values[rows, 0]) for key, values in buffer.observations.items()}
+    next_observations = {key: th.as_tensor(values[rows, 0]) for key, values in buffer.next_observations.items()}
+    expected = _fresh_intrinsic_rewards(model, observations, next_observations, observations["desired_goal"])
+    th.testing.assert_close(stored, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_update_regresses_q_g_on_the_stored_intrinsic_rewards(model, monkeypatch):
+    """The stored r_i reach Q_g's loss as its target, and V is not evaluated again (that is the point of storing)."""
+    batch = _fixed_batch(model, monkeypatch, stored_rewards=True)
+    assert not th.isnan(batch.intrinsic_rewards).any()
+    targets = []
+    original_loss = diffsubgoal_module.guidance_critic_loss
+    monkeypatch.setattr(diffsubgoal_module, "guidance_critic_loss", lambda p, t: targets.append(t) or original_loss(p, t))
+    evaluations = _capture(monkeypatch, "intrinsic_reward")
+    model._train_low_level(64, update_index=model._n_updates)
+    expected = _fresh_intrinsic_rewards(model, batch.observations, batch.next_observations, batch.pursued_goals)
+    th.testing.assert_close(targets[0], batch.intrinsic_rewards)
+    th.testing.assert_close(targets[0], expected, rtol=1e-5, atol=1e-6)
+    assert evaluations == []
+
+
+def test_stored_intrinsic_rewards_are_forgotten_when_v_changes(model, monkeypatch):
+    """A NaN in the batch (a row stored before V was ready, or after pretrain() changed V) means: compute r_i from V."""
+    batch = _fixed_batch(model, monkeypatch, stored_rewards=True)
+    stored = batch.intrinsic_rewards.clone()
+    stored[3] = float("nan")
+    monkeypatch.setattr(model.replay_buffer, "sample", lambda *args, **kwargs: batch._replace(intrinsic_rewards=stored))
+    evaluations = _capture(monkeypatch, "intrinsic_reward")
+    model._train_low_level(64, update_index=model._n_updates)
+    assert len(evaluations) == 1
+    buffer = model.replay_buffer
+    saved = buffer.intrinsic_rewards.copy()
+    monkeypatch.setattr(model._subgoal_trainer, "pretrain", lambda *args, **kwargs: {})
+    model.pretrain()
+    assert np.isnan(buffer.intrinsic_rewards).all()
+    buffer.intrinsic_rewards[:] = saved
 
 
 def test_actor_guidance_term_reaches_the_actor_with_weight_c(model, monkeypatch):
@@ -137,7 +198,7 @@ def test_guidance_value_equals_q_g_at_mu_of_the_subgoal(model, monkeypatch):
 def test_relabelled_goal_variant_keeps_the_earlier_behaviour(model, monkeypatch):
     """guidance_goal="relabelled_goal": r_i on the batch goal, the actor term at the sampled action."""
     monkeypatch.setattr(model, "guidance_goal", "relabelled_goal")
-    batch = _fixed_batch(model, monkeypatch)
+    batch = _fixed_batch(model, monkeypatch, stored_rewards=True)  # stored r_i are on g_sub: this variant ignores them
     rewards = _capture(monkeypatch, "intrinsic_reward")
     model._train_low_level(64, update_index=model._n_updates)
     with th.no_grad():

@@ -62,8 +62,11 @@ def record_proposals(model: DiffSubgoal) -> list[dict]:
 
 
 def fix_batch(model: DiffSubgoal, monkeypatch):
-    """Draw one HER batch and make every ``replay_buffer.sample`` return it."""
-    batch = model.replay_buffer.sample(MICRO["batch_size"])
+    """
+    Draw one HER batch and make every ``replay_buffer.sample`` return it, without the intrinsic rewards stored at
+    rollout time, so the update computes r_i from V (tests/test_guidance.py checks the stored ones).
+    """
+    batch = model.replay_buffer.sample(MICRO["batch_size"])._replace(intrinsic_rewards=None)
     monkeypatch.setattr(model.replay_buffer, "sample", lambda *args, **kwargs: batch)
     return batch
 

@@ -22,7 +22,9 @@ class GoalReplayBufferSamples(NamedTuple):
     SB3's ``DictReplayBufferSamples`` plus ``pursued_goals``: the ``desired_goal`` stored with each sampled
     transition, before HER relabelling (for DiffSubgoal, the subgoal the agent pursued at that step). HER replaces
     ``observations["desired_goal"]`` in the relabelled rows; ``pursued_goals`` keeps what was stored, raw (not
-    normalised by a VecNormalize). Code that reads only SB3's fields (plain SAC) sees no difference.
+    normalised by a VecNormalize). ``intrinsic_rewards`` (B,) are the values stored with the rows by
+    :meth:`DiffSubgoalHerReplayBuffer.store_intrinsic_rewards` (NaN where none was stored). Code that reads only SB3's
+    fields (plain SAC) sees no difference.
     """
 
     observations: dict[str, th.Tensor]
@@ -32,6 +34,7 @@ class GoalReplayBufferSamples(NamedTuple):
     rewards: th.Tensor
     discounts: th.Tensor | None = None
     pursued_goals: th.Tensor | None = None
+    intrinsic_rewards: th.Tensor | None = None
 
 
 class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
@@ -120,6 +123,9 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
             int(np.prod(observation_space["observation"].shape)),  # type: ignore[arg-type]
             int(np.prod(observation_space["achieved_goal"].shape)),  # type: ignore[arg-type]
         )
+        # A per-transition value computed when the transition was stored (DiffSubgoal: the intrinsic reward of the
+        # pursued subgoal under a frozen V); NaN = none stored
+        self.intrinsic_rewards = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
 
     # ----- online part (HER layout) -----
     def add(  # type: ignore[override]
@@ -131,10 +137,40 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        self._stored_intrinsic_rewards()[self.pos] = np.nan  # a new transition has none yet
         super().add(obs, next_obs, action, reward, done, infos)
         if self.store_online_trajectories:
             for env_idx in np.flatnonzero(done):
                 self._copy_episode_to_trajectories(int(env_idx))
+
+    def _stored_intrinsic_rewards(self) -> np.ndarray:
+        if not hasattr(self, "intrinsic_rewards"):  # a buffer pickled before this field existed
+            self.intrinsic_rewards = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
+        return self.intrinsic_rewards
+
+    def last_transitions(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """
+        The observations and next observations of the transitions added last (one per env), as stored (the next
+        observation of an env whose episode ended is its terminal observation).
+
+        :return: ``(observations, next_observations)``, dicts of arrays (n_envs, ...)
+        """
+        row = (self.pos - 1) % self.buffer_size
+        observations = {key: values[row] for key, values in self.observations.items()}
+        return observations, {key: values[row] for key, values in self.next_observations.items()}
+
+    def store_intrinsic_rewards(self, values: np.ndarray) -> None:
+        """
+        Keep a value with each of the transitions added last (one per env), returned by :meth:`sample` in
+        ``intrinsic_rewards``; it is forgotten when the row is overwritten.
+
+        :param values: Array (n_envs,)
+        """
+        self._stored_intrinsic_rewards()[(self.pos - 1) % self.buffer_size] = np.asarray(values, dtype=np.float32)
+
+    def forget_intrinsic_rewards(self) -> None:
+        """Forget every stored value (they were computed with a V that has changed)."""
+        self._stored_intrinsic_rewards().fill(np.nan)
 
     def truncate_last_trajectory(self) -> None:
         """
@@ -208,7 +244,11 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         batch_indices, env_indices = np.concatenate([real_batch, virtual_batch]), np.concatenate([real_env, virtual_env])
         assert len(batch_indices) == len(samples.actions), "HerReplayBuffer.sample changed the order of its parts"
         stored_goals = self.observations["desired_goal"][batch_indices, env_indices]
-        result = GoalReplayBufferSamples(*samples, pursued_goals=self.to_torch(stored_goals))
+        result = GoalReplayBufferSamples(
+            *samples,
+            pursued_goals=self.to_torch(stored_goals),
+            intrinsic_rewards=self.to_torch(self._stored_intrinsic_rewards()[batch_indices, env_indices]),
+        )
         if self.relabel_reward == "env":
             return result
         # Goal reaching is judged on the raw goals (as HER computes rewards), not on VecNormalize-d ones

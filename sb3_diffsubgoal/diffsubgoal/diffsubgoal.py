@@ -464,6 +464,7 @@ class DiffSubgoal(AtomicSaves, SAC):
         metrics = self._subgoal_trainer.pretrain(
             self.replay_buffer, self.pretrain_steps, self.pretrain_batch_size, self.logger, progress_bar
         )
+        self.replay_buffer.forget_intrinsic_rewards()  # computed with the V before this training, if any
         self._pretrained = True
         return metrics
 
@@ -559,6 +560,28 @@ class DiffSubgoal(AtomicSaves, SAC):
         super()._store_transition(replay_buffer, buffer_action, with_subgoals(new_obs, subgoals), reward, dones, infos)
         self._last_obs = new_obs  # the next step acts on the env observation
         self._last_episode_starts = np.asarray(dones, dtype=bool)
+        if self._intrinsic_rewards_at_rollout():
+            assert isinstance(replay_buffer, DiffSubgoalHerReplayBuffer)
+            observations, next_observations = replay_buffer.last_transitions()
+            to_tensor = self.policy.obs_to_tensor
+            reward_i = self._intrinsic_reward(to_tensor(observations)[0], to_tensor(next_observations)[0])  # type: ignore[arg-type]
+            replay_buffer.store_intrinsic_rewards(reward_i.cpu().numpy())
+
+    def _intrinsic_rewards_at_rollout(self) -> bool:
+        """
+        Whether r_i is computed once, when a transition is stored, instead of at every update that samples it: when
+        it is computed on the pursued subgoal (stored with the row) with a V that no longer trains, the two are the
+        same number, and one V forward per env step replaces one per update over the whole batch.
+        """
+        return self.guidance_goal == "pursued_subgoal" and not self.online_subgoal_training and self._subgoals_ready()
+
+    def _intrinsic_reward(self, observations: dict[str, th.Tensor], next_observations: dict[str, th.Tensor]) -> th.Tensor:
+        """r_i = 2 sigma(V̄(s', g) - V̄(s, g)) - 1 with g the observations' desired goal; both V̄ in one forward."""
+        goals = observations["desired_goal"].flatten(1).float()
+        with th.no_grad():
+            states = th.cat([high_level_state(observations), high_level_state(next_observations)])
+            values = self.value_net.value(states, th.cat([goals, goals]))
+        return intrinsic_reward(values[: len(goals)], values[len(goals) :])
 
     # ------------------------------------------------------------------ online phase
     def guidance_coef(self, update_index: int | None = None) -> float:
@@ -671,11 +694,9 @@ class DiffSubgoal(AtomicSaves, SAC):
         guidance_coef = 0.0
         guidance_value = th.zeros_like(log_prob)
         if guided:
-            goals = guidance_observations["desired_goal"].flatten(1).float()
-            with th.no_grad():  # V̄(s, g_sub) and V̄(s', g_sub) in one forward
-                states = th.cat([high_level_state(guidance_observations), high_level_state(guidance_next_observations)])
-                values = self.value_net.value(states, th.cat([goals, goals]))
-                reward_i = intrinsic_reward(values[:batch_size], values[batch_size:])
+            reward_i = data.intrinsic_rewards  # stored at rollout time (see _intrinsic_rewards_at_rollout), else NaN
+            if not self._intrinsic_rewards_at_rollout() or reward_i is None or bool(th.isnan(reward_i).any()):
+                reward_i = self._intrinsic_reward(guidance_observations, guidance_next_observations)
             predicted_reward = self.guidance_critic(guidance_observations, data.actions)[0].reshape(-1)
             guidance_loss = guidance_critic_loss(predicted_reward, reward_i)
             self.guidance_critic.optimizer.zero_grad()
