@@ -118,6 +118,35 @@ def test_two_envs():
     env.close()
 
 
+@pytest.mark.parametrize("n_envs, buffer_size", [(1, 10_000), (2, 10_000), (1, 120)])
+def test_goal_reached_sampling_draws_hers_batch(n_envs, buffer_size):
+    """
+    The one-pass sampler of relabel_reward="goal_reached" returns the batch HerReplayBuffer.sample gives for the same
+    random state, field by field (two envs; a buffer that wrapped and forgot an episode). Catches real and relabelled
+    rows in the other order, goals relabelled in the wrong rows, a stale list of sampleable rows.
+    """
+    env = make_vec_env(make_env, n_envs=n_envs, seed=0)
+    kwargs = dict(relabel_reward="goal_reached", future_offset_scale=5.0)
+    model = SAC(
+        "MultiInputPolicy",
+        env,
+        **tiny_sac(buffer_size=buffer_size, replay_buffer_class=DiffSubgoalHerReplayBuffer, replay_buffer_kwargs=kwargs),
+    ).learn(300)
+    buffer = model.replay_buffer
+    for seed in range(3):
+        np.random.seed(seed)
+        fast = buffer.sample(64)
+        np.random.seed(seed)
+        reference = buffer._sample_through_her(64)
+        for name in ("actions", "dones", "rewards", "pursued_goals", "intrinsic_rewards"):
+            np.testing.assert_array_equal(getattr(fast, name).numpy(), getattr(reference, name).numpy(), err_msg=name)
+        for part in ("observations", "next_observations"):
+            for key, value in getattr(reference, part).items():
+                np.testing.assert_array_equal(getattr(fast, part)[key].numpy(), value.numpy(), err_msg=f"{part}[{key}]")
+                assert getattr(fast, part)[key].dtype == value.dtype
+    env.close()
+
+
 # ---------------------------------------------------------------- trajectory store part
 def synthetic_trajectories(lengths=(30, 12, 5)):
     """observation = [trajectory, t, 0, 0], achieved goal = [trajectory, t]: integer points, 1 apart."""

@@ -1,7 +1,7 @@
 """
 The cheaper implementations of the training step (issue 9) compute what the plain ones compute: the one-forward
 actor call, the frozen critics of the actor loss, the fused Polyak update and Adam, the precomputed reverse-chain
-constants, the cached training mode and the metrics read once per ``train`` call. Each test names what it catches.
+constants, and the metrics read once per ``train`` call. Each test names what it catches.
 """
 
 from __future__ import annotations
@@ -94,16 +94,6 @@ def test_reverse_chain_constants_equal_the_schedule():
         if i > 0:
             variance = beta * (1 - policy.alpha_bars[i - 1]) / (1 - alpha_bar)
             assert policy._posterior_stds[i] == variance.sqrt().item()
-
-
-def test_training_mode_is_set_again_when_one_network_was_switched(model):
-    """The cached set_training_mode skips only when every network already is in the requested mode."""
-    model.policy.set_training_mode(False)
-    model.policy.critic.train(True)  # switched behind the policy's back
-    model.policy.set_training_mode(False)
-    assert not model.policy.critic.training and not model.policy.actor.training and not model.guidance_critic.training
-    model.policy.set_training_mode(True)
-    assert model.policy.critic.training and model.policy.actor.training and model.guidance_critic.training
 
 
 def test_metrics_are_averaged_and_the_first_bad_update_is_named():

@@ -138,10 +138,21 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         infos: list[dict[str, Any]],
     ) -> None:
         self._stored_intrinsic_rewards()[self.pos] = np.nan  # a new transition has none yet
+        overwrites_episode = bool(self.ep_length[self.pos].any())  # HER then forgets that episode
         super().add(obs, next_obs, action, reward, done, infos)
+        if np.any(done):
+            self._has_finished_episode = True
+        if overwrites_episode or np.any(done):
+            self._valid_rows = None  # the rows HER may sample have changed
         if self.store_online_trajectories:
             for env_idx in np.flatnonzero(done):
                 self._copy_episode_to_trajectories(int(env_idx))
+
+    def has_finished_episode(self) -> bool:
+        """Whether HER can sample: some episode has ended (kept as a flag, not by scanning ``ep_length``)."""
+        if not getattr(self, "_has_finished_episode", False):  # also for buffers pickled before the flag existed
+            self._has_finished_episode = bool((self.ep_length > 0).any())
+        return self._has_finished_episode
 
     def _stored_intrinsic_rewards(self) -> np.ndarray:
         if not hasattr(self, "intrinsic_rewards"):  # a buffer pickled before this field existed
@@ -179,6 +190,7 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         """
         open_episodes = np.flatnonzero(self._current_ep_start != self.pos)
         super().truncate_last_trajectory()
+        self._valid_rows = None
         if self.store_online_trajectories:
             for env_idx in open_episodes:
                 self._copy_episode_to_trajectories(int(env_idx))
@@ -226,6 +238,11 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         self._sampled_rows.append((batch_indices, env_indices))
         return super()._get_virtual_samples(batch_indices, env_indices, env)
 
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        state.pop("_valid_rows", None)  # a cache, rebuilt after loading
+        return state
+
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> GoalReplayBufferSamples:  # type: ignore[override]
         """
         HER's sample (real rows first, then relabelled ones), with the stored goal of every row in ``pursued_goals``
@@ -235,6 +252,12 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         :param env: VecNormalize to normalise the observations with, as in SB3
         :return: The samples
         """
+        if self.relabel_reward == "goal_reached" and env is None:
+            return self._sample_goal_reached(batch_size)
+        return self._sample_through_her(batch_size, env)
+
+    def _sample_through_her(self, batch_size: int, env: VecNormalize | None = None) -> GoalReplayBufferSamples:
+        """:meth:`sample` through ``HerReplayBuffer.sample`` (any ``relabel_reward``, with or without VecNormalize)."""
         # HerReplayBuffer.sample draws the rows and hands them to _get_real_samples, then _get_virtual_samples, and
         # concatenates the two parts in that order: the rows recorded here are the rows of the batch, in order.
         self._sampled_rows: list[tuple[np.ndarray, np.ndarray]] = []
@@ -254,11 +277,54 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         # Goal reaching is judged on the raw goals (as HER computes rewards), not on VecNormalize-d ones
         # (in float32, as the sampled tensors are, so that without VecNormalize the test sees the same numbers)
         raw_goals = np.concatenate([stored_goals[: len(real_batch)], self._relabelled_goals]).astype(np.float32)
+        return self._with_goal_reached_rewards(result, batch_indices, env_indices, raw_goals)
+
+    def _with_goal_reached_rewards(
+        self, samples: GoalReplayBufferSamples, batch_indices: np.ndarray, env_indices: np.ndarray, raw_goals: np.ndarray
+    ) -> GoalReplayBufferSamples:
+        """The samples with 0 / -1 rewards and terminations of reaching ``raw_goals`` (relabel_reward="goal_reached")."""
         raw_next_achieved = self.next_observations["achieved_goal"][batch_indices, env_indices].astype(np.float32)
         infos = list(self.infos[batch_indices, env_indices]) if self.copy_info_dict else None
         reached = self.goal_reached(raw_next_achieved, raw_goals, infos)
         reached_tensor = self.to_torch(reached.astype(np.float32)).reshape(-1, 1)
-        return result._replace(rewards=reached_tensor - 1.0, dones=reached_tensor)
+        return samples._replace(rewards=reached_tensor - 1.0, dones=reached_tensor)
+
+    def _sample_goal_reached(self, batch_size: int) -> GoalReplayBufferSamples:
+        """
+        The batch :meth:`sample` returns with ``relabel_reward="goal_reached"`` and no VecNormalize, drawn with the
+        same random calls in the same order as through ``HerReplayBuffer.sample`` (so the same batch), but gathered
+        once for all rows and without HER's ``compute_reward`` of the relabelled rows, whose rewards are replaced.
+        """
+        valid_rows = getattr(self, "_valid_rows", None)
+        if valid_rows is None:
+            valid_rows = self._valid_rows = np.flatnonzero(self.ep_length > 0)
+        if len(valid_rows) == 0:
+            raise RuntimeError(
+                "Unable to sample before the end of the first episode: raise learning_starts above the episode length."
+            )
+        drawn = np.random.choice(valid_rows, size=batch_size, replace=True)
+        n_virtual = int(self.her_ratio * batch_size)
+        # HER relabels the first n_virtual rows drawn and puts the real ones first
+        drawn = np.concatenate([drawn[n_virtual:], drawn[:n_virtual]])
+        batch_indices, env_indices = np.unravel_index(drawn, self.ep_length.shape)
+        n_real = batch_size - n_virtual
+        observations = {key: values[batch_indices, env_indices] for key, values in self.observations.items()}
+        next_observations = {key: values[batch_indices, env_indices] for key, values in self.next_observations.items()}
+        stored_goals = observations["desired_goal"].copy()
+        relabelled_goals = self._sample_goals(batch_indices[n_real:], env_indices[n_real:])
+        observations["desired_goal"][n_real:] = relabelled_goals
+        next_observations["desired_goal"][n_real:] = relabelled_goals
+        samples = GoalReplayBufferSamples(
+            observations={key: self.to_torch(values) for key, values in observations.items()},
+            actions=self.to_torch(self.actions[batch_indices, env_indices]),
+            next_observations={key: self.to_torch(values) for key, values in next_observations.items()},
+            dones=th.zeros(0),  # replaced below
+            rewards=th.zeros(0),
+            pursued_goals=self.to_torch(stored_goals),
+            intrinsic_rewards=self.to_torch(self._stored_intrinsic_rewards()[batch_indices, env_indices]),
+        )
+        raw_goals = np.concatenate([stored_goals[:n_real], relabelled_goals]).astype(np.float32)
+        return self._with_goal_reached_rewards(samples, batch_indices, env_indices, raw_goals)
 
     # ----- success test shared by both parts -----
     def goal_reached(

@@ -595,7 +595,7 @@ class DiffSubgoal(AtomicSaves, SAC):
         return linear_schedule_value(self.guidance_coef_start, self.guidance_coef_end, self.guidance_decay_steps, step)
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        if not (self.replay_buffer.ep_length > 0).any():
+        if not self.replay_buffer.has_finished_episode():
             return  # HER samples only from finished episodes
         self.policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, self.critic.optimizer, self.guidance_critic.optimizer]

@@ -39,10 +39,6 @@ class DiffSubgoalPolicy(SACPolicy):
         )
 
     def set_training_mode(self, mode: bool) -> None:
-        # SB3 calls this at every predict and train call; walking every module each time costs more than a small
-        # network's forward, so it only runs when a network is in the other mode
-        if all(module.training == mode for module in (self, self.actor, self.critic, self.guidance_critic)):
-            return
         super().set_training_mode(mode)
         self.guidance_critic.set_training_mode(mode)
 
