@@ -41,9 +41,10 @@ dataset = generate_dataset(config["env"], n_steps=20_000, seed=0, progress_bar=F
 model = DiffSubgoal(
     "MultiInputPolicy", env, offline_dataset=dataset, pretrain_steps=1, pretrain_batch_size=config["batch_size"],
     value_net_arch=config["value_net_arch"], subgoal_net_arch=[256, 256], seed=0, device=config["device"],
-    **config["extra_kwargs"],
 )
 model.learn(0)
+if config["matmul_precision"]:
+    th.set_float32_matmul_precision(config["matmul_precision"])
 trainer, buffer, batch_size = model._subgoal_trainer, model.replay_buffer, config["batch_size"]
 for _ in range(config["warmup"]):
     trainer.train_step(buffer, batch_size)
@@ -83,21 +84,37 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=None, help="timed updates per process (default 20 paper, 100 small)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--extra-kwargs", default="{}", help="JSON keyword arguments of DiffSubgoal for this checkout only")
+    parser.add_argument(
+        "--matmul-precision",
+        choices=["high", "medium"],
+        default=None,
+        help="also time this checkout under torch.set_float32_matmul_precision(...) (medium: bfloat16 matmuls on CPUs "
+        "with AVX512-BF16/AMX, TF32 on GPUs)",
+    )
     parser.add_argument("--output", default="benchmarks/results/pretrain_timing.json")
     add_provenance_argument(parser)
     args = parser.parse_args()
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
     here = Path(__file__).resolve().parents[1]
-    roots = {"this checkout": here, **{str(Path(path).resolve()): Path(path).resolve() for path in args.baseline}}
+    roots = {
+        "this checkout": (here, None),
+        **{str(Path(path).resolve()): (Path(path).resolve(), None) for path in args.baseline},
+    }
+    if args.matmul_precision:
+        roots[f"this checkout, matmul_precision={args.matmul_precision}"] = (here, args.matmul_precision)
     results: dict[str, dict[str, list[float]]] = {name: {size: [] for size in args.sizes} for name in roots}
     started = time.time()
     for repeat in range(args.repeats):
         for size in args.sizes:
             updates = args.updates or (20 if size == "paper" else 100)
-            for name, root in roots.items():
-                extra = json.loads(args.extra_kwargs) if root == here else {}
-                config = {"env": args.env, "device": args.device, "warmup": 3, "updates": updates, "extra_kwargs": extra}
+            for name, (root, precision) in roots.items():
+                config = {
+                    "env": args.env,
+                    "device": args.device,
+                    "warmup": 3,
+                    "updates": updates,
+                    "matmul_precision": precision,
+                }
                 config.update(SIZES[size])
                 seconds = time_checkout(root, config)["seconds"]
                 results[name][size].append(sorted(seconds)[len(seconds) // 2])
@@ -110,10 +127,13 @@ def main() -> None:
         for name, sizes in results.items()
     }
     for size in args.sizes:
-        for name in list(roots)[1:]:
-            ratio = summary[name][size]["median_ms_per_update"] / summary["this checkout"][size]["median_ms_per_update"]
-            print(f"{size}: {name} / this checkout = {ratio:.2f}x")
-            summary["this checkout"][size][f"speedup_vs {name}"] = ratio
+        for baseline in args.baseline:
+            base = summary[str(Path(baseline).resolve())][size]["median_ms_per_update"]
+            for name in roots:
+                if roots[name][0] == here:
+                    ratio = base / summary[name][size]["median_ms_per_update"]
+                    print(f"{size}: {name} is {ratio:.2f}x faster than {baseline}")
+                    summary[name][size][f"speedup_vs {baseline}"] = ratio
     write_json(
         args.output,
         {

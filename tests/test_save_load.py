@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch as th
@@ -135,3 +137,21 @@ def test_load_with_env_continues_learning(saved, tmp_path, monkeypatch):
     again = DiffSubgoal.load(tmp_path / "again.zip")
     assert_same(again.get_parameters(), loaded.get_parameters())
     assert again._pretrained and again.num_timesteps == 250
+
+
+def test_model_and_buffer_saved_by_0_1_0_load_and_train_on():
+    """
+    A model and replay buffer saved at commit fd9f8a5 (0.1.0, before the speed work: separate Adam kernels, no
+    stored intrinsic rewards, no sampling caches), with tiny nets and RND: they load, act as they did, and train on.
+    """
+    data = Path(__file__).parent / "data"
+    model = DiffSubgoal.load(data / "diffsubgoal_fd9f8a5.zip", env=make_env(), device="cpu")
+    model.load_replay_buffer(data / "diffsubgoal_fd9f8a5_buffer.pkl")
+    observation, _ = make_env().reset(seed=3)
+    action, _ = model.predict(observation, deterministic=True)
+    np.testing.assert_allclose(action, np.load(data / "diffsubgoal_fd9f8a5_action.npy"), atol=1e-6)
+    assert model.replay_buffer.has_finished_episode()
+    assert np.isnan(model.replay_buffer.intrinsic_rewards).all()  # none stored by 0.1.0: computed from V instead
+    model.learn(120, reset_num_timesteps=False)
+    assert model.num_timesteps == 350
+    assert not np.isnan(model.replay_buffer.intrinsic_rewards[model.replay_buffer.pos - 1]).any()  # new rows: stored

@@ -126,6 +126,8 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         # A per-transition value computed when the transition was stored (DiffSubgoal: the intrinsic reward of the
         # pursued subgoal under a frozen V); NaN = none stored
         self.intrinsic_rewards = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
+        self._has_finished_episode = False
+        self._valid_rows: np.ndarray | None = None  # flat indices HER may sample, rebuilt when an episode ends
 
     # ----- online part (HER layout) -----
     def add(  # type: ignore[override]
@@ -137,7 +139,7 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        self._stored_intrinsic_rewards()[self.pos] = np.nan  # a new transition has none yet
+        self.intrinsic_rewards[self.pos] = np.nan  # a new transition has none yet
         overwrites_episode = bool(self.ep_length[self.pos].any())  # HER then forgets that episode
         super().add(obs, next_obs, action, reward, done, infos)
         if np.any(done):
@@ -150,14 +152,9 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
 
     def has_finished_episode(self) -> bool:
         """Whether HER can sample: some episode has ended (kept as a flag, not by scanning ``ep_length``)."""
-        if not getattr(self, "_has_finished_episode", False):  # also for buffers pickled before the flag existed
-            self._has_finished_episode = bool((self.ep_length > 0).any())
+        if not self._has_finished_episode:
+            self._has_finished_episode = bool((self.ep_length > 0).any())  # e.g. after truncate_last_trajectory
         return self._has_finished_episode
-
-    def _stored_intrinsic_rewards(self) -> np.ndarray:
-        if not hasattr(self, "intrinsic_rewards"):  # a buffer pickled before this field existed
-            self.intrinsic_rewards = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
-        return self.intrinsic_rewards
 
     def last_transitions(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """
@@ -177,11 +174,11 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
 
         :param values: Array (n_envs,)
         """
-        self._stored_intrinsic_rewards()[(self.pos - 1) % self.buffer_size] = np.asarray(values, dtype=np.float32)
+        self.intrinsic_rewards[(self.pos - 1) % self.buffer_size] = np.asarray(values, dtype=np.float32)
 
     def forget_intrinsic_rewards(self) -> None:
         """Forget every stored value (they were computed with a V that has changed)."""
-        self._stored_intrinsic_rewards().fill(np.nan)
+        self.intrinsic_rewards.fill(np.nan)
 
     def truncate_last_trajectory(self) -> None:
         """
@@ -243,6 +240,13 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         state.pop("_valid_rows", None)  # a cache, rebuilt after loading
         return state
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        super().__setstate__(state)
+        self._valid_rows = None
+        self._has_finished_episode = bool((self.ep_length > 0).any())
+        if "intrinsic_rewards" not in state:  # pickled by 0.1.0: no value stored with any row
+            self.intrinsic_rewards = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
+
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> GoalReplayBufferSamples:  # type: ignore[override]
         """
         HER's sample (real rows first, then relabelled ones), with the stored goal of every row in ``pursued_goals``
@@ -270,7 +274,7 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         result = GoalReplayBufferSamples(
             *samples,
             pursued_goals=self.to_torch(stored_goals),
-            intrinsic_rewards=self.to_torch(self._stored_intrinsic_rewards()[batch_indices, env_indices]),
+            intrinsic_rewards=self.to_torch(self.intrinsic_rewards[batch_indices, env_indices]),
         )
         if self.relabel_reward == "env":
             return result
@@ -295,7 +299,7 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         same random calls in the same order as through ``HerReplayBuffer.sample`` (so the same batch), but gathered
         once for all rows and without HER's ``compute_reward`` of the relabelled rows, whose rewards are replaced.
         """
-        valid_rows = getattr(self, "_valid_rows", None)
+        valid_rows = self._valid_rows
         if valid_rows is None:
             valid_rows = self._valid_rows = np.flatnonzero(self.ep_length > 0)
         if len(valid_rows) == 0:
@@ -321,7 +325,7 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
             dones=th.zeros(0),  # replaced below
             rewards=th.zeros(0),
             pursued_goals=self.to_torch(stored_goals),
-            intrinsic_rewards=self.to_torch(self._stored_intrinsic_rewards()[batch_indices, env_indices]),
+            intrinsic_rewards=self.to_torch(self.intrinsic_rewards[batch_indices, env_indices]),
         )
         raw_goals = np.concatenate([stored_goals[:n_real], relabelled_goals]).astype(np.float32)
         return self._with_goal_reached_rewards(samples, batch_indices, env_indices, raw_goals)
