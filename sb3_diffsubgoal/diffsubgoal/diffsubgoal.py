@@ -14,6 +14,7 @@ from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
@@ -634,7 +635,7 @@ class DiffSubgoal(AtomicSaves, SAC):
             networks.update(value_net=self.value_net, subgoal_policy=self.subgoal_policy)
         return networks
 
-    def _train_subgoal_models(self, batch_size: int) -> dict[str, float]:
+    def _train_subgoal_models(self, batch_size: int) -> dict[str, th.Tensor]:
         """One online step of V and pi_h on the trajectory store (no dataset, or ``online_subgoal_training``)."""
         if self._n_subgoal_updates % self.normalizer_refit_interval == 0:
             self._subgoal_trainer.fit_normalizers(self.replay_buffer.trajectories)
@@ -743,6 +744,7 @@ class DiffSubgoal(AtomicSaves, SAC):
         stacked = {key: th.cat([observations[key], guidance_observations[key]]) for key in observations}
         mean_actions, log_std, _ = self.actor.get_action_dist_params(stacked)
         distribution = self.actor.action_dist
+        assert isinstance(distribution, SquashedDiagGaussianDistribution)  # SAC without gSDE
         guidance_actions = distribution.actions_from_params(
             mean_actions[batch_size:], log_std[batch_size:], deterministic=True
         )
