@@ -35,10 +35,11 @@ MUTATION_CORE = $(M_PKG).diffsubgoal.losses.x_* $(M_PKG).subgoals.value.x_* $(M_
 	$(foreach f,forward value,$(M_PKG).subgoals.value.xǁGoalValueNetworkǁ$(f)) \
 	$(foreach f,_to_torch fit_normalizers train_value train_subgoal train_step,$(M_PKG).subgoals.trainer.xǁSubgoalTrainerǁ$(f)) \
 	$(foreach f,states _reserve add_trajectory sample_*,$(M_PKG).common.trajectories.xǁTrajectoryStoreǁ$(f)) \
-	$(foreach f,add _copy_episode_to_trajectories _sample_goals _get_* sample goal_reached add_trajectories sample_*_batch,\
-		$(M_PKG).common.buffers.xǁDiffSubgoalHerReplayBufferǁ$(f)) \
-	$(foreach f,train _train_low_level _guidance_observations _entropy_coef guidance_coef _train_subgoal_models,\
-		$(M_PKG).diffsubgoal.diffsubgoal.xǁDiffSubgoalǁ$(f))
+	$(foreach f,add _copy_episode_to_trajectories _sample_goals _get_* sample _sample_* _with_goal_reached_rewards \
+		goal_reached add_trajectories,$(M_PKG).common.buffers.xǁDiffSubgoalHerReplayBufferǁ$(f)) \
+	$(foreach f,train _train_subgoal_models _store_transition,$(M_PKG).diffsubgoal.diffsubgoal.xǁDiffSubgoalǁ$(f)) \
+	$(foreach f,_train_low_level _policy_actions _guidance_observations _entropy_coef guidance_coef _intrinsic_reward*,\
+		$(M_PKG).diffsubgoal.guided_sac.xǁGuidedSACǁ$(f))
 MUTATION_PATTERNS = $(foreach f,$(MUTATION_CORE),'$(f)__mutmut_*')
 
 mutation:

@@ -18,7 +18,7 @@ from sb3_diffsubgoal.common.guards import NonFiniteTrainingError
 from sb3_diffsubgoal.common.metrics import TrainingMetrics
 from sb3_diffsubgoal.common.utils import adam_kwargs, build_mlp, fused_polyak_update
 from sb3_diffsubgoal.datasets import generate_dataset
-from sb3_diffsubgoal.diffsubgoal.diffsubgoal import _frozen
+from sb3_diffsubgoal.diffsubgoal.guided_sac import _frozen
 from sb3_diffsubgoal.subgoals.diffusion import DiffusionSubgoalPolicy, sinusoidal_embedding
 
 

@@ -11,7 +11,7 @@ import pytest
 import torch as th
 from helpers import TINY, make_env
 
-import sb3_diffsubgoal.diffsubgoal.diffsubgoal as diffsubgoal_module
+import sb3_diffsubgoal.diffsubgoal.guided_sac as guided_sac_module
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.utils import high_level_state
 from sb3_diffsubgoal.datasets import generate_dataset
@@ -27,13 +27,13 @@ def model():
 def _capture(monkeypatch, name: str) -> list[tuple]:
     """Record the positional arguments of a function DiffSubgoal's module calls, still calling it."""
     calls: list[tuple] = []
-    original = getattr(diffsubgoal_module, name)
+    original = getattr(guided_sac_module, name)
 
     def recording(*args):
         calls.append(args)
         return original(*args)
 
-    monkeypatch.setattr(diffsubgoal_module, name, recording)
+    monkeypatch.setattr(guided_sac_module, name, recording)
     return calls
 
 
@@ -122,8 +122,8 @@ def test_update_regresses_q_g_on_the_stored_intrinsic_rewards(model, monkeypatch
     batch = _fixed_batch(model, monkeypatch, stored_rewards=True)
     assert not th.isnan(batch.intrinsic_rewards).any()
     targets = []
-    original_loss = diffsubgoal_module.guidance_critic_loss
-    monkeypatch.setattr(diffsubgoal_module, "guidance_critic_loss", lambda p, t: targets.append(t) or original_loss(p, t))
+    original_loss = guided_sac_module.guidance_critic_loss
+    monkeypatch.setattr(guided_sac_module, "guidance_critic_loss", lambda p, t: targets.append(t) or original_loss(p, t))
     evaluations = _capture(monkeypatch, "intrinsic_reward")
     model._train_low_level(64, update_index=model._n_updates)
     expected = _fresh_intrinsic_rewards(model, batch.observations, batch.next_observations, batch.pursued_goals)
@@ -154,7 +154,7 @@ def test_actor_guidance_term_reaches_the_actor_with_weight_c(model, monkeypatch)
     _fixed_batch(model, monkeypatch)
     calls: list[tuple] = []
     gradients: list[float] = []
-    original = diffsubgoal_module.guided_actor_loss
+    original = guided_sac_module.guided_actor_loss
 
     def recording(log_prob, min_q, guidance_value, ent_coef, guidance_coef):
         calls.append((log_prob.detach(), min_q.detach(), guidance_value.detach(), ent_coef, guidance_coef))
@@ -162,7 +162,7 @@ def test_actor_guidance_term_reaches_the_actor_with_weight_c(model, monkeypatch)
         gradients.append(float(sum(g.abs().sum() for g in grads if g is not None)))
         return original(log_prob, min_q, guidance_value, ent_coef, guidance_coef)
 
-    monkeypatch.setattr(diffsubgoal_module, "guided_actor_loss", recording)
+    monkeypatch.setattr(guided_sac_module, "guided_actor_loss", recording)
     model._train_low_level(64, update_index=model._n_updates)
     ((log_prob, min_q, guidance_value, ent_coef, guidance_coef),) = calls
     assert guidance_coef == pytest.approx(model.guidance_coef(model._n_updates)) and guidance_coef > 0

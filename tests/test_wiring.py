@@ -16,7 +16,7 @@ import pytest
 import torch as th
 from helpers import MICRO, make_env
 
-import sb3_diffsubgoal.diffsubgoal.diffsubgoal as diffsubgoal_module
+import sb3_diffsubgoal.diffsubgoal.guided_sac as guided_sac_module
 import sb3_diffsubgoal.subgoals.trainer as trainer_module
 from sb3_diffsubgoal.common.utils import high_level_state
 from sb3_diffsubgoal.datasets import generate_dataset
@@ -137,7 +137,7 @@ def test_guidance_critic_reaches_the_actor_gradient(pretrained, monkeypatch):
         )
 
     calls: list = []
-    spy(monkeypatch, diffsubgoal_module, "guided_actor_loss", calls, before=gradients)
+    spy(monkeypatch, guided_sac_module, "guided_actor_loss", calls, before=gradients)
     actor_grads: list = []
     original_step = model.actor.optimizer.step
 
@@ -173,11 +173,11 @@ def test_intrinsic_reward_order_and_goal(pretrained, monkeypatch):
     model, *_ = pretrained
     batch = fix_batch(model, monkeypatch)
     rewards: list = []
-    spy(monkeypatch, diffsubgoal_module, "intrinsic_reward", rewards)
+    spy(monkeypatch, guided_sac_module, "intrinsic_reward", rewards)
     regressions: list = []
     spy(
         monkeypatch,
-        diffsubgoal_module,
+        guided_sac_module,
         "guidance_critic_loss",
         regressions,
         before=lambda *args: model.guidance_critic(guidance_observations(batch), batch.actions)[0].reshape(-1).detach(),
@@ -259,7 +259,7 @@ def critic_target(model: DiffSubgoal, monkeypatch, bonus) -> tuple[th.Tensor, li
     log_ent_coef = model.log_ent_coef.detach().clone()
     ent_state = copy.deepcopy(model.ent_coef_optimizer.state_dict())
     monkeypatch.setattr(model.rnd, "bonus", patched_bonus)
-    monkeypatch.setattr(diffsubgoal_module, "F", types.SimpleNamespace(mse_loss=mse_loss))
+    monkeypatch.setattr(guided_sac_module, "F", types.SimpleNamespace(mse_loss=mse_loss))
     th.manual_seed(0)
     with pytest.raises(_TargetCaptured):
         model._train_low_level(MICRO["batch_size"], update_index=UPDATE_INDEX)
