@@ -62,6 +62,14 @@ def _torch_threads() -> int | None:
     return int(sys.modules["torch"].get_num_threads())
 
 
+def _gpu_name() -> str | None:
+    """The CUDA device's name when torch is imported and sees one."""
+    torch = sys.modules.get("torch")
+    if torch is None or not torch.cuda.is_available():
+        return None
+    return str(torch.cuda.get_device_name())
+
+
 def _package_location() -> str | None:
     """Where the imported sb3_diffsubgoal lives: an editable install of another checkout would make ``commit`` wrong."""
     module = sys.modules.get("sb3_diffsubgoal")
@@ -96,6 +104,7 @@ def provenance(command: list[str] | str, other_load: str | None = None) -> dict[
         "platform": platform.platform(),
         "cpu_model": _cpu_model(),
         "cpu_count": os.cpu_count(),
+        "gpu": _gpu_name(),
         "torch_threads": _torch_threads(),
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
         "python": platform.python_version(),

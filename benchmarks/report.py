@@ -202,7 +202,47 @@ def table_timing(result: dict) -> str:
         runs = ", ".join(f"{value:.1f}" for value in result[name]["all_ms"])
         lines.append(f"| {LABELS[name]} | {result[name]['ms_per_step']:.1f} | {runs} |")
     lines.append(f"| ratio | {result['ratio_diffsubgoal_over_sac_her']:.2f}x | |")
+    if all("profile" in result[name] for name in ("sac_her", "diffsubgoal")):
+        profiles = {name: result[name]["profile"] for name in ("sac_her", "diffsubgoal")}
+        parts = sorted({part for profile in profiles.values() for part in profile["parts_ms"]})
+        lines += ["", "| part of an env step (instrumented run) | SB3 SAC+HER (ms) | DiffSubgoal (ms) |", "|---|---|---|"]
+        for part in sorted(parts, key=lambda part: -profiles["diffsubgoal"]["parts_ms"].get(part, 0.0)):
+            cells = [
+                f"{profiles[name]['parts_ms'][part]:.2f}" if part in profiles[name]["parts_ms"] else "-" for name in profiles
+            ]
+            lines.append(f"| {part} | {cells[0]} | {cells[1]} |")
+        totals = [f"**{profile['instrumented_ms_per_step']:.1f}**" for profile in profiles.values()]
+        lines.append(f"| **instrumented step** | {totals[0]} | {totals[1]} |")
+    lines.append(f"\nProvenance: {provenance_cell(result.get('provenance'))}")
     return "\n".join(lines)
+
+
+def table_pretrain_timing(result: dict) -> str:
+    sizes = result["config"]["sizes"]
+    lines = [
+        "| code | size | median ms per pretraining update | repeats (medians, ms) | speed-up vs the baseline |",
+        "|---|---|---|---|---|",
+    ]
+    for name, by_size in result["results"].items():
+        for size, row in by_size.items():
+            speedups = ", ".join(f"{value:.2f}x" for key, value in row.items() if key.startswith("speedup_vs"))
+            repeats = ", ".join(f"{value:.1f}" for value in row["repeats_ms"])
+            label = f"{size} (V {'x'.join(map(str, sizes[size]['value_net_arch']))}, batch {sizes[size]['batch_size']})"
+            lines.append(f"| {name} | {label} | {row['median_ms_per_update']:.1f} | {repeats} | {speedups or '-'} |")
+    lines.append(f"\nProvenance: {provenance_cell(result.get('provenance'))}")
+    return "\n".join(lines)
+
+
+def table_readme_example(result: dict) -> str:
+    minutes, seconds = divmod(round(result["wall_seconds"]), 60)
+    return "\n".join(
+        [
+            "| env | wall time of the example | success rate (deterministic) | episodes | provenance |",
+            "|---|---|---|---|---|",
+            f"| {result['env_id']} | {minutes} min {seconds} s | {result['success_rate']:.2f} | {result['eval_episodes']} |"
+            f" {provenance_cell(result.get('provenance'))} |",
+        ]
+    )
 
 
 def table_rnd_ablation(result: dict) -> str:
@@ -250,6 +290,8 @@ def table_subgoal_validity(result: dict) -> str:
 # section name: (result file glob, renderer) for results that are not training runs
 OTHER_SECTIONS = {
     "timing": ("timing_*.json", table_timing),
+    "pretrain_timing": ("pretrain_timing.json", table_pretrain_timing),
+    "readme_example": ("readme_example.json", table_readme_example),
     "rnd_ablation": ("rnd_ablation.json", table_rnd_ablation),
     "quickstart": ("quickstart.json", table_quickstart),
     "subgoal_validity": ("subgoal_validity_*.json", table_subgoal_validity),
