@@ -59,6 +59,14 @@ print(json.dumps({"seconds": times, "package": sb3_diffsubgoal.__file__}))
 """
 
 
+def commit_of(root: Path) -> str:
+    """Short commit of the checkout at ``root`` (a git worktree or clone)."""
+    result = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+    )
+    return result.stdout.strip()
+
+
 def time_checkout(root: Path, config: dict) -> dict:
     """One timed process for the package checkout at ``root``."""
     environment = {**os.environ, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"}
@@ -128,12 +136,12 @@ def main() -> None:
     }
     for size in args.sizes:
         for baseline in args.baseline:
-            base = summary[str(Path(baseline).resolve())][size]["median_ms_per_update"]
+            base = summary[baselines[baseline]][size]["median_ms_per_update"]
             for name in roots:
                 if roots[name][0] == here:
                     ratio = base / summary[name][size]["median_ms_per_update"]
-                    print(f"{size}: {name} is {ratio:.2f}x faster than {baseline}")
-                    summary[name][size][f"speedup_vs {baseline}"] = ratio
+                    print(f"{size}: {name} is {ratio:.2f}x faster than {baselines[baseline]}")
+                    summary[name][size][f"speedup_vs {baselines[baseline]}"] = ratio
     write_json(
         args.output,
         {
