@@ -104,10 +104,8 @@ def main() -> None:
     args = parser.parse_args()
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
     here = Path(__file__).resolve().parents[1]
-    roots = {
-        "this checkout": (here, None),
-        **{str(Path(path).resolve()): (Path(path).resolve(), None) for path in args.baseline},
-    }
+    baselines = {path: f"{commit_of(Path(path))} ({path})" for path in args.baseline}
+    roots = {"this checkout": (here, None), **{baselines[path]: (Path(path).resolve(), None) for path in args.baseline}}
     if args.matmul_precision:
         roots[f"this checkout, matmul_precision={args.matmul_precision}"] = (here, args.matmul_precision)
     results: dict[str, dict[str, list[float]]] = {name: {size: [] for size in args.sizes} for name in roots}
