@@ -146,6 +146,29 @@ def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str) -> str:
     return "\n".join(lines)
 
 
+def table_rerun(reruns: dict[str, dict[str, list[dict]]], earlier: dict[str, dict[str, list[dict]]]) -> str:
+    """Each re-run next to the committed run of the same env, algorithm and seed, at the evaluations both have."""
+    lines = [
+        "| env | seed | evaluation | this run | earlier run | this run's commit | earlier run's file |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for env, algos in sorted(reruns.items()):
+        for algo, runs in sorted(algos.items()):
+            for run in runs:
+                before = [old for old in earlier.get(env, {}).get(algo, []) if old["seed"] == run["seed"]]
+                old_curve = {point["steps"]: point["success_rate"] for point in before[0]["curve"]} if before else {}
+                commit = (run.get("provenance", {}).get("commit") or "unknown")[:7]
+                for point in run["curve"]:
+                    old = old_curve.get(point["steps"])
+                    old_cell = f"{old:.2f}" if old is not None else "-"
+                    old_file = f"`{before[0]['_file']}`" if before else "none"
+                    lines.append(
+                        f"| {env} | {run['seed']} | {_steps(point['steps'])} | {point['success_rate']:.2f} | {old_cell} |"
+                        f" {commit} | {old_file} |"
+                    )
+    return "\n".join(lines)
+
+
 def _steps(value: int) -> str:
     return f"{value // 1000}k" if value % 1000 == 0 else str(value)
 
@@ -302,6 +325,10 @@ OTHER_SECTIONS = {
 STUDIES = {"guidance_goal": ("guidance_goal", "guidance_goal")}
 
 
+# Re-runs of committed runs with newer code: section name -> results subfolder
+RERUNS = {"learning_unchanged": "unchanged"}
+
+
 def env_section(env: str) -> str:
     """Section name of an env's table: ``PointMaze_UMaze-v3`` -> ``pointmaze_umaze``."""
     return re.sub(r"[^a-z0-9]+", "_", re.sub(r"-v\d+$", "", env).lower()).strip("_")
@@ -322,6 +349,10 @@ def sections(folder: str) -> dict[str, str]:
         study = load_variant_results(os.path.join(folder, subfolder), key)
         if study:
             out[name] = table_variants(study, key) + "\n\n" + table_runs(load_results(os.path.join(folder, subfolder)))
+    for name, subfolder in RERUNS.items():
+        reruns = load_results(os.path.join(folder, subfolder))
+        if reruns:
+            out[name] = table_rerun(reruns, grouped) + "\n\n" + table_runs(reruns)
     for name, (pattern, render) in OTHER_SECTIONS.items():
         paths = sorted(glob.glob(os.path.join(folder, pattern)))
         if paths:

@@ -20,6 +20,8 @@ from typing import TYPE_CHECKING, Any
 
 import optuna
 
+from sb3_diffsubgoal.common.wrappers import report_success_in_spec
+
 if TYPE_CHECKING:
     from rl_zoo3.exp_manager import ExperimentManager
 
@@ -137,7 +139,8 @@ def register() -> None:
 
 def _patch_eval_env_kwargs(manager_class: type[ExperimentManager]) -> None:
     """
-    Give the eval envs the YAML ``env_kwargs`` when ``--eval-env-kwargs`` is not given (idempotent).
+    Give the eval envs the YAML ``env_kwargs`` when ``--eval-env-kwargs`` is not given, and record ``is_success`` in
+    the Monitor files unless the YAML sets ``monitor_kwargs`` (idempotent).
 
     rl-zoo3 2.9 binds ``eval_env_kwargs`` to the CLI ``--env-kwargs`` dict before reading the YAML and then rebinds
     ``env_kwargs`` to the YAML's, so without this the EvalCallback env of ``PointMaze_*`` ignores
@@ -153,6 +156,8 @@ def _patch_eval_env_kwargs(manager_class: type[ExperimentManager]) -> None:
         result = original(self, hyperparams)
         if self._eval_env_kwargs_args is None:
             self.eval_env_kwargs = self.env_kwargs
+        if not self.monitor_kwargs:  # monitor.csv gets an is_success column (rl_zoo3.plots.plot_train -y success)
+            self.monitor_kwargs = {"info_keywords": ("is_success",)}
         return result
 
     _preprocess_hyperparams._diffsubgoal_patched = True  # type: ignore[attr-defined]
@@ -236,6 +241,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise SystemExit(f"{USAGE}\n\nerror: unknown command {command!r}")
     zoo_argv = build_zoo_argv(command, arguments[1:])
     register()
+    env_id = _option_value(zoo_argv, "--env")
+    if env_id is not None:
+        report_success_in_spec(env_id)  # the Monitor files and enjoy's "Success rate" see info["is_success"]
     storage = _option_value(zoo_argv, "--storage")
     if command != "enjoy" and storage is not None:
         prepare_storage(storage)

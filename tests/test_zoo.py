@@ -226,11 +226,21 @@ def test_train_saves_a_loadable_model_with_success_evaluations_and_checkpoints(t
     assert (run / "best_model.zip").exists() and (run / "replay_buffer.pkl").exists()
 
 
+def test_monitor_files_have_a_success_column_for_plot_train(trained):
+    """rl-zoo3's ``plot_train -y success`` reads the ``is_success`` column of the Monitor files."""
+    from stable_baselines3.common.monitor import load_results
+
+    frame = load_results(str(trained["run"]))
+    assert "is_success" in frame.columns and len(frame) >= 2
+    assert set(frame["is_success"].astype(bool).unique()) <= {True, False}
+
+
 def test_enjoy_runs_the_trained_model(trained, capsys):
     from sb3_diffsubgoal import zoo
 
     zoo.main(["enjoy", "--env", ENV_ID, "-f", str(trained["logs"]), "--no-render", "-n", "50"])
-    assert "Mean episode length" in capsys.readouterr().out
+    output = capsys.readouterr().out
+    assert "Mean episode length" in output and "Success rate:" in output
     zoo.main(["enjoy", "--env", ENV_ID, "-f", str(trained["logs"]), "--no-render", "-n", "20", "--load-checkpoint", "150"])
     assert "rl_model_150_steps.zip" in capsys.readouterr().out
 

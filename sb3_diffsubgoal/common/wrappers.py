@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -31,8 +32,12 @@ def copy_success_key(info: dict[str, Any]) -> dict[str, Any]:
     return info
 
 
-class SuccessInfoWrapper(gym.Wrapper):
+class SuccessInfoWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Gym wrapper applying :func:`copy_success_key` to every step's info."""
+
+    def __init__(self, env: gym.Env) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
 
     def step(self, action):
         observation, reward, terminated, truncated, info = self.env.step(action)
@@ -70,6 +75,24 @@ def add_success_info_to_eval_envs(callback: MaybeCallback) -> None:
             pending.extend(current.callbacks)
         elif isinstance(current, EvalCallback) and not is_vecenv_wrapped(current.eval_env, VecSuccessInfoWrapper):
             current.eval_env = VecSuccessInfoWrapper(current.eval_env)
+
+
+def report_success_in_spec(env_id: str) -> None:
+    """
+    Make ``gym.make(env_id)`` itself report ``info["is_success"]``, in this process: the registered spec gets
+    :class:`SuccessInfoWrapper` as an additional wrapper, applied right after the env's own wrappers, so a
+    ``Monitor`` around it (rl-zoo3's ``make_vec_env``) can record ``is_success`` in its files. Idempotent; ids that
+    are not registered are left alone.
+
+    :param env_id: Registered env id
+    """
+    spec = gym.registry.get(env_id)
+    if spec is None or any(wrapper.name == SuccessInfoWrapper.__name__ for wrapper in spec.additional_wrappers):
+        return
+    wrapper = gym.envs.registration.WrapperSpec(
+        name=SuccessInfoWrapper.__name__, entry_point=f"{__name__}:{SuccessInfoWrapper.__name__}", kwargs={}
+    )
+    gym.registry[env_id] = dataclasses.replace(spec, additional_wrappers=(*spec.additional_wrappers, wrapper))
 
 
 def make_goal_env(env_id: str, **kwargs: Any) -> gym.Env:
