@@ -55,6 +55,39 @@ def test_sawyer_generator_wanders_around_the_goal_box():
     assert np.array_equal(dataset.observation, again.observation)
 
 
+def test_sawyer_v1_is_multiworlds_reach_task():
+    """
+    SawyerReach-v1: goals uniform in multiworld's box, 2 cm per action unit, the hand at its commanded position within
+    a step (so the 3-D observation is the whole state), 50 steps. A straight-line controller reaches every goal in a
+    few steps, and the box bounds the tool-centre point.
+    """
+    from sb3_diffsubgoal.envs.sawyer import V1_GOAL_HIGH, V1_GOAL_LOW
+
+    env = make_goal_env("SawyerReach-v1")
+    assert env.spec.max_episode_steps == 50
+    steps_needed = []
+    for seed in range(10):
+        obs, _ = env.reset(seed=seed)
+        assert np.all(obs["desired_goal"] >= V1_GOAL_LOW) and np.all(obs["desired_goal"] <= V1_GOAL_HIGH)
+        steps = 0
+        while steps < 50:
+            command = np.clip((obs["desired_goal"] - obs["achieved_goal"]) / 0.02, -1, 1)
+            obs, reward, _, _, info = env.step(command)
+            steps += 1
+            if info["is_success"]:
+                break
+        assert info["is_success"] and reward == 0.0
+        steps_needed.append(steps)
+    assert max(steps_needed) <= 12  # at 2 cm per step the farthest goals of the box are ~0.4 m away
+    obs, _ = env.reset(seed=0)
+    moved = env.step(np.array([1.0, 0.0, 0.0]))[0]["achieved_goal"] - obs["achieved_goal"]
+    assert moved[0] == pytest.approx(0.02, abs=0.004)  # the hand follows the command within the step (v0 lags ~7 cm)
+    for _ in range(40):
+        obs = env.step(np.ones(3))[0]
+    assert np.all(obs["achieved_goal"] <= V1_GOAL_HIGH + 0.005)
+    env.close()
+
+
 @pytest.fixture(scope="module")
 def kitchen():
     env = make_goal_env("FrankaKitchenGoal-v1")

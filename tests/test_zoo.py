@@ -298,6 +298,7 @@ def test_every_packaged_section_trains_briefly(cache_dir):
         "FetchReach-v4",
         "FetchPickAndPlace-v4",
         "SawyerReach-v0",
+        "SawyerReach-v1",
         "FrankaKitchenGoal-v1",
         "AntMaze_UMaze-v5",
         "AntMaze_Medium-v5",

@@ -115,6 +115,22 @@ SawyerReach-v0:
   batch_size: 256
   policy_kwargs: "dict(net_arch=[256, 256])"
 
+# Registered by sb3_diffsubgoal.envs: SawyerReach with multiworld's task parameters (2 cm per action unit, the hand at
+# its commanded position within a step, goals in (-0.2, 0.55, 0.05)-(0.2, 0.75, 0.3), 50 steps); see docs/datasets.md
+SawyerReach-v1:
+  n_timesteps: !!float 1e4
+  policy: MultiInputPolicy
+  offline_dataset: "generated:SawyerReach-v1?n_steps=100000&seed=0"
+  replay_buffer_class: DiffSubgoalHerReplayBuffer
+  subgoal_steps: 15
+  pretrain_steps: 5000
+  pretrain_batch_size: 256
+  value_net_arch: [256, 256]
+  subgoal_net_arch: [256, 256]
+  learning_starts: 1000
+  batch_size: 256
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
 # Registered by sb3_diffsubgoal.envs: FrankaKitchen-v1 with Box goals over microwave, kettle, light switch and slide
 # cabinet (reward = number of tasks done, success = all four); the CALVIN stand-in. The generator runs ~190 steps/s.
 FrankaKitchenGoal-v1:

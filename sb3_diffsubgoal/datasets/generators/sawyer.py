@@ -8,13 +8,14 @@ import numpy as np
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
 from sb3_diffsubgoal.datasets.generators.common import generate_scripted
-from sb3_diffsubgoal.envs.sawyer import SAWYER_REACH_ID
+from sb3_diffsubgoal.envs.sawyer import SAWYER_REACH_ID, SAWYER_REACH_V1_ID
 
-SUPPORTED_ENV_IDS = (SAWYER_REACH_ID,)
+SUPPORTED_ENV_IDS = (SAWYER_REACH_ID, SAWYER_REACH_V1_ID)
 DEFAULT_NOISE = 0.3
 GAIN = 10.0
-# Random targets cover the reach goal box (x [-0.1, 0.1], y [0.8, 0.9], z [0.05, 0.3]) and the space between it and
-# the start position (0, 0.6, 0.15), with a margin.
+# Random targets cover the reach goal box of v0 (x [-0.1, 0.1], y [0.8, 0.9], z [0.05, 0.3]) and the space between it
+# and the start position (0, 0.6, 0.15), with a margin; v1's box (x [-0.2, 0.2], y [0.55, 0.75], z [0.05, 0.3]) lies
+# inside, and v1 keeps the hand in its box.
 TARGET_LOW = np.array([-0.25, 0.45, 0.05])
 TARGET_HIGH = np.array([0.25, 0.95, 0.35])
 
@@ -55,9 +56,10 @@ def generate_sawyer(
     p_env_goal: float = 0.5,
 ) -> ObservationDataset:
     """
-    Generate non-expert SawyerReach episodes (one env episode of 100 steps each; the last may be cut short).
+    Generate non-expert SawyerReach episodes (one env episode each: 100 steps for v0, 50 for v1; the last may be cut
+    short).
 
-    :param env_id: ``"SawyerReach-v0"``.
+    :param env_id: ``"SawyerReach-v0"`` or ``"SawyerReach-v1"``.
     :param n_steps: Number of transitions.
     :param seed: Seed of the env resets and of the script.
     :param noise: Standard deviation of the Gaussian action noise (before clipping).
