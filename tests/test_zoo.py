@@ -93,7 +93,8 @@ def test_packaged_yaml_is_the_repository_yaml():
 
     packaged = Path(zoo.default_config_path())
     assert packaged == REPO / "sb3_diffsubgoal" / "hyperparams" / "diffsubgoal.yml"
-    assert packaged.read_bytes() == (REPO / "hyperparams" / "diffsubgoal.yml").read_bytes()
+    top_level = REPO / "hyperparams" / "diffsubgoal.yml"
+    assert top_level.is_symlink() and top_level.resolve() == packaged.resolve()  # one file, not two copies
     assert "hyperparams/*.yml" in (REPO / "setup.cfg").read_text()
 
 

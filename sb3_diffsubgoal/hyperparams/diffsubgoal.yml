@@ -5,7 +5,7 @@
 # in $SB3_DIFFSUBGOAL_CACHE (default ~/.cache/sb3_diffsubgoal)/datasets/; a file path or a local Minari id works too.
 # replay_buffer_class is spelled out so that `sb3-diffsubgoal enjoy` hands the env to DiffSubgoal.load.
 # VecNormalize (normalize: True) is not supported. SawyerReach-v0 needs `pip install "sb3-diffsubgoal[metaworld]"`.
-# This file is also shipped as sb3_diffsubgoal/hyperparams/diffsubgoal.yml; keep both copies identical.
+# One file: hyperparams/diffsubgoal.yml is a symbolic link to sb3_diffsubgoal/hyperparams/diffsubgoal.yml (shipped in the wheel).
 
 PointMaze_UMaze-v3:
   n_timesteps: !!float 3e4
