@@ -129,3 +129,13 @@ def test_generated_source_behaves_as_its_string():
 def test_cached_dataset_path_checks_its_parameters(tmp_path, kwargs, message):
     with pytest.raises(ValueError, match=message):
         cached_dataset_path(**kwargs, cache_dir=tmp_path)
+
+
+def test_first_generation_of_a_cached_dataset_is_announced(tmp_path, capsys):
+    """The zoo's cached datasets take minutes to make for the large envs: the first generation says what it makes."""
+    from sb3_diffsubgoal.datasets.cache import cached_dataset_path
+
+    path = cached_dataset_path("PointMaze_UMaze-v3", 300, seed=0, cache_dir=tmp_path)
+    assert f"Generating the PointMaze_UMaze-v3 dataset (300 steps, seed 0) into {path}" in capsys.readouterr().err
+    cached_dataset_path("PointMaze_UMaze-v3", 300, seed=0, cache_dir=tmp_path)
+    assert "Generating" not in capsys.readouterr().err  # read from the cache, silently

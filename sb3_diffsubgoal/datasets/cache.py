@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 
 from filelock import FileLock, Timeout
 
@@ -118,7 +119,9 @@ def ensure_cached(
     try:
         if os.path.exists(path):
             return path, None
-        dataset = generate_dataset(env_id, n_steps, seed=seed, progress_bar=False)
+        # a first generation takes minutes for the large envs: say so, with a progress bar on a terminal
+        print(f"Generating the {env_id} dataset ({n_steps} steps, seed {seed}) into {path}", file=sys.stderr, flush=True)
+        dataset = generate_dataset(env_id, n_steps, seed=seed, progress_bar=sys.stderr.isatty())
         write_atomically(dataset, path)
     finally:
         lock.release()
