@@ -26,6 +26,7 @@ import os
 import re
 import sys
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -329,9 +330,18 @@ STUDIES = {"guidance_goal": ("guidance_goal", "guidance_goal")}
 RERUNS = {"learning_unchanged": "unchanged"}
 
 
-def env_section(env: str) -> str:
-    """Section name of an env's table: ``PointMaze_UMaze-v3`` -> ``pointmaze_umaze``."""
-    return re.sub(r"[^a-z0-9]+", "_", re.sub(r"-v\d+$", "", env).lower()).strip("_")
+def env_section(env: str, envs: Sequence[str] = ()) -> str:
+    """
+    Section name of an env's table: ``PointMaze_UMaze-v3`` -> ``pointmaze_umaze``; with the version
+    (``sawyerreach_v1``) when another env of ``envs`` has the same name in another version.
+    """
+
+    def base(name: str) -> str:
+        return re.sub(r"[^a-z0-9]+", "_", re.sub(r"-v\d+$", "", name).lower()).strip("_")
+
+    if sum(base(other) == base(env) for other in envs) > 1:
+        return re.sub(r"[^a-z0-9]+", "_", env.lower()).strip("_")
+    return base(env)
 
 
 def sections(folder: str) -> dict[str, str]:
@@ -344,7 +354,7 @@ def sections(folder: str) -> dict[str, str]:
     grouped = load_results(folder)
     out = {"runs": table_runs(grouped), "commands": table_commands(grouped)}
     for env, algos in sorted(grouped.items()):
-        out[env_section(env)] = table_env(env, algos)
+        out[env_section(env, sorted(grouped))] = table_env(env, algos)
     for name, (subfolder, key) in STUDIES.items():
         study = load_variant_results(os.path.join(folder, subfolder), key)
         if study:
