@@ -49,7 +49,17 @@ def test_benchmark_md_tables_are_generated_from_the_result_files():
 
 def test_benchmark_md_has_the_main_tables():
     names = {match.group("name") for match in report.MARKER.finditer(BENCHMARK_MD.read_text())}
-    assert {"runs", "commands", "pointmaze_umaze", "pointmaze_medium", "sawyerreach"} <= names
+    assert {
+        "runs",
+        "commands",
+        "pointmaze_umaze",
+        "pointmaze_medium",
+        "sawyerreach_v0",
+        "sawyerreach_v1",
+        "timing",
+        "pretrain_timing",
+        "learning_unchanged",
+    } <= names
 
 
 def test_a_hand_edited_number_is_caught():
