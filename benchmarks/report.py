@@ -158,11 +158,11 @@ def table_rerun(reruns: dict[str, dict[str, list[dict]]], earlier: dict[str, dic
             for run in runs:
                 before = [old for old in earlier.get(env, {}).get(algo, []) if old["seed"] == run["seed"]]
                 old_curve = {point["steps"]: point["success_rate"] for point in before[0]["curve"]} if before else {}
-                commit = (run.get("provenance", {}).get("commit") or "unknown")[:7]
+                old_file = f"`{before[0]['_file']}`" if before else "none"
+                commit = short_commit(run.get("provenance"))
                 for point in run["curve"]:
                     old = old_curve.get(point["steps"])
                     old_cell = f"{old:.2f}" if old is not None else "-"
-                    old_file = f"`{before[0]['_file']}`" if before else "none"
                     lines.append(
                         f"| {env} | {run['seed']} | {_steps(point['steps'])} | {point['success_rate']:.2f} | {old_cell} |"
                         f" {commit} | {old_file} |"
@@ -174,11 +174,16 @@ def _steps(value: int) -> str:
     return f"{value // 1000}k" if value % 1000 == 0 else str(value)
 
 
+def short_commit(block: dict | None) -> str:
+    """The 7-character commit of a provenance block ("unknown" without one)."""
+    return ((block or {}).get("commit") or "unknown")[:7]
+
+
 def provenance_cell(block: dict | None) -> str:
     """A result's provenance in a few words: short commit, dirty flag, date or how it was reconstructed."""
     if not block:
         return "**none**"
-    commit = (block.get("commit") or "unknown")[:7]
+    commit = short_commit(block)
     if block.get("recorded") == "at run time":
         dirty = " (dirty tree)" if block.get("dirty") else ""
         date, cpus, load = block.get("date_utc"), block.get("cpu_count"), block.get("other_load")

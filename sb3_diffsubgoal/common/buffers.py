@@ -126,7 +126,6 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         # A per-transition value computed when the transition was stored (DiffSubgoal: the intrinsic reward of the
         # pursued subgoal under a frozen V); NaN = none stored
         self.intrinsic_rewards = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
-        self._has_finished_episode = False
         self._valid_rows: np.ndarray | None = None  # flat indices HER may sample, rebuilt when an episode ends
 
     # ----- online part (HER layout) -----
@@ -142,19 +141,21 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         self.intrinsic_rewards[self.pos] = np.nan  # a new transition has none yet
         overwrites_episode = bool(self.ep_length[self.pos].any())  # HER then forgets that episode
         super().add(obs, next_obs, action, reward, done, infos)
-        if np.any(done):
-            self._has_finished_episode = True
         if overwrites_episode or np.any(done):
             self._valid_rows = None  # the rows HER may sample have changed
         if self.store_online_trajectories:
             for env_idx in np.flatnonzero(done):
                 self._copy_episode_to_trajectories(int(env_idx))
 
+    def _sampleable_rows(self) -> np.ndarray:
+        """Flat indices of the rows of finished episodes (what HER samples), kept until an episode ends or is dropped."""
+        if self._valid_rows is None:
+            self._valid_rows = np.flatnonzero(self.ep_length > 0)
+        return self._valid_rows
+
     def has_finished_episode(self) -> bool:
-        """Whether HER can sample: some episode has ended (kept as a flag, not by scanning ``ep_length``)."""
-        if not self._has_finished_episode:
-            self._has_finished_episode = bool((self.ep_length > 0).any())  # e.g. after truncate_last_trajectory
-        return self._has_finished_episode
+        """Whether HER can sample: some episode has ended (read from the cached sampleable rows, no scan per call)."""
+        return len(self._sampleable_rows()) > 0
 
     def last_transitions(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """
@@ -243,7 +244,6 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
     def __setstate__(self, state: dict[str, Any]) -> None:
         super().__setstate__(state)
         self._valid_rows = None
-        self._has_finished_episode = bool((self.ep_length > 0).any())
         if "intrinsic_rewards" not in state:  # pickled by 0.1.0: no value stored with any row
             self.intrinsic_rewards = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
 
@@ -299,9 +299,7 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         same random calls in the same order as through ``HerReplayBuffer.sample`` (so the same batch), but gathered
         once for all rows and without HER's ``compute_reward`` of the relabelled rows, whose rewards are replaced.
         """
-        valid_rows = self._valid_rows
-        if valid_rows is None:
-            valid_rows = self._valid_rows = np.flatnonzero(self.ep_length > 0)
+        valid_rows = self._sampleable_rows()
         if len(valid_rows) == 0:
             raise RuntimeError(
                 "Unable to sample before the end of the first episode: raise learning_starts above the episode length."
