@@ -14,7 +14,7 @@ SEEDS=${SEEDS:-"0 1 2"}
 ENVS=${ENVS:-"PointMaze_Medium-v3"}
 mkdir -p "$OUT"
 export OMP_NUM_THREADS=1
-export BENCHMARK_OTHER_LOAD=${BENCHMARK_OTHER_LOAD:-"guidance_goal.sh: two pointmaze.py runs at a time on this machine"}
+export BENCHMARK_OTHER_LOAD=${BENCHMARK_OTHER_LOAD:-"guidance_goal.sh: two train.py runs at a time on this machine"}
 {
   for env in $ENVS; do
     for variant in pursued_subgoal relabelled_goal; do
@@ -23,5 +23,5 @@ export BENCHMARK_OTHER_LOAD=${BENCHMARK_OTHER_LOAD:-"guidance_goal.sh: two point
       done
     done
   done
-} | xargs -P 2 -I {} sh -c "python benchmarks/pointmaze.py {} --steps $STEPS --eval-freq $EVAL_FREQ \
+} | xargs -P 2 -I {} sh -c "python benchmarks/train.py {} --steps $STEPS --eval-freq $EVAL_FREQ \
   --out-dir $OUT --pretrained-dir $OUT/pretrained --checkpoint-dir $OUT/checkpoints --resume >> $OUT/log.txt 2>&1"

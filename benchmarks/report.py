@@ -5,7 +5,7 @@ Each generated table sits in benchmark.md between ``<!-- table:NAME -->`` and ``
 replaces what is between the markers, ``--check`` fails when it differs (``tests/test_benchmark_tables.py`` does the
 same in CI). Sections:
 
-* ``runs``: one row per training result file (``benchmarks/pointmaze.py``), with its seed, curve and provenance;
+* ``runs``: one row per training result file (``benchmarks/train.py``), with its seed, curve and provenance;
 * ``commands``: the command of each training result file (recorded, or rebuilt from its ``args`` for old files);
 * one per env of the training results, e.g. ``pointmaze_umaze`` (mean over seeds, per-step time, pretraining);
 * ``timing``, ``rnd_ablation``, ``quickstart``, ``subgoal_validity``: only when their result file exists.

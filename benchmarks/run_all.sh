@@ -11,7 +11,7 @@ cd "$(dirname "$0")/.."
 RESULTS=${RESULTS:-benchmarks/results}
 mkdir -p "$RESULTS"
 export OMP_NUM_THREADS=1
-export BENCHMARK_OTHER_LOAD=${BENCHMARK_OTHER_LOAD:-"run_all.sh: two pointmaze.py runs at a time on this machine"}
+export BENCHMARK_OTHER_LOAD=${BENCHMARK_OTHER_LOAD:-"run_all.sh: two train.py runs at a time on this machine"}
 {
   for seed in 0 1; do
     echo "--algo diffsubgoal --env PointMaze_Medium-v3 --steps 50000 --eval-freq 10000 --seed $seed"
@@ -21,5 +21,5 @@ export BENCHMARK_OTHER_LOAD=${BENCHMARK_OTHER_LOAD:-"run_all.sh: two pointmaze.p
     echo "--algo sac_her --env PointMaze_UMaze-v3 --steps 30000 --eval-freq 5000 --seed $seed"
     echo "--algo sac_her --env PointMaze_Medium-v3 --steps 50000 --eval-freq 10000 --seed $seed"
   done
-} | xargs -P 2 -I {} sh -c "python benchmarks/pointmaze.py {} --out-dir $RESULTS >> $RESULTS/log.txt 2>&1"
+} | xargs -P 2 -I {} sh -c "python benchmarks/train.py {} --out-dir $RESULTS >> $RESULTS/log.txt 2>&1"
 python benchmarks/report.py --results "$RESULTS" --figures benchmarks/figures --write benchmark.md

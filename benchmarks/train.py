@@ -1,17 +1,20 @@
 """
-Train SB3 SAC+HER or DiffSubgoal on a goal env (PointMaze by default; any env with a dataset generator) and record
-the evaluation success rate along training.
+Train one (env, algorithm, seed) cell of the benchmark and record the evaluation success rate along training.
 
-Both algorithms get the same env, networks, batch size, learning starts, seed and step budget. One run per call;
-``benchmarks/report.py --write`` generates benchmark.md's tables from the JSON files. Every evaluation uses the same
-episodes (the eval env is reset with seed ``10_000 + seed`` before each one).
+Algorithms: ``diffsubgoal``; SB3 SAC without HER (``sac``, the env's sparse reward only), with HER (``sac_her``) and
+with HER and the package's RND bonus (``sac_her_rnd``: ``RNDRewardWrapper`` around the training env; HER's relabelled
+transitions get the env's reward without the bonus, see its docstring). Every algorithm gets the same env, networks,
+batch size, learning starts, seed and step budget. Envs: PointMaze by default; any env with a dataset generator.
+One run per call (``benchmarks/grid.py`` runs a grid of them); ``benchmarks/report.py --write`` generates
+benchmark.md's tables from the JSON files. Every evaluation uses the same episodes (the eval env is reset with seed
+``10_000 + seed`` before each one).
 
 With ``--checkpoint-dir`` a run saves its model, replay buffer and curve after every evaluation, and ``--resume``
 continues a stopped run from its newest complete checkpoint. With ``--pretrained-dir`` DiffSubgoal's offline phase
 is saved once per (env, seed, dataset, pretraining) and reused, so runs that differ only online (e.g.
 ``--guidance-goal``) start from the same V and subgoal policy.
 
-    python benchmarks/pointmaze.py --algo diffsubgoal --env PointMaze_UMaze-v3 --steps 30000 --seed 0
+    python benchmarks/train.py --algo diffsubgoal --env PointMaze_UMaze-v3 --steps 30000 --seed 0
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -27,11 +31,30 @@ import torch as th
 from provenance import add_provenance_argument, provenance, write_json
 from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.evaluation import evaluate_success
+from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import cached_dataset_path, load_dataset
+
+ALGORITHMS = ("diffsubgoal", "sac", "sac_her", "sac_her_rnd")
+# The RND bonus weight when --rnd-coef is not given: none for DiffSubgoal (its benchmark default), the wrapper's for
+# SAC+HER+RND; the other SAC variants take none.
+DEFAULT_RND_COEF = {"diffsubgoal": 0.0, "sac": 0.0, "sac_her": 0.0, "sac_her_rnd": 0.1}
+
+
+def rnd_coef(args: argparse.Namespace) -> float:
+    """The RND bonus weight of this run (``--rnd-coef`` or the algorithm's default)."""
+    return DEFAULT_RND_COEF[args.algo] if args.rnd_coef is None else args.rnd_coef
+
+
+def training_env(args: argparse.Namespace, env):
+    """The env the model trains on: ``env``, or for ``sac_her_rnd`` a VecEnv of it with the RND reward bonus."""
+    if args.algo != "sac_her_rnd":
+        return env
+    return RNDRewardWrapper(DummyVecEnv([lambda: env]), coef=rnd_coef(args), net_arch=[args.net_width] * args.net_depth)
 
 
 def pretrained_path(args: argparse.Namespace) -> Path:
@@ -49,7 +72,9 @@ def build_model(args: argparse.Namespace, env):
         verbose=0,
         device="cpu",
     )
-    if args.algo == "sac_her":
+    if args.algo == "sac":
+        return SAC("MultiInputPolicy", env, **common)
+    if args.algo in ("sac_her", "sac_her_rnd"):
         return SAC(
             "MultiInputPolicy",
             env,
@@ -67,7 +92,7 @@ def build_model(args: argparse.Namespace, env):
         pretrain_batch_size=args.batch_size,
         value_net_arch=[args.net_width] * args.net_depth,
         subgoal_net_arch=[args.net_width] * args.net_depth,
-        rnd_coef=args.rnd_coef,
+        rnd_coef=rnd_coef(args),
         guidance_goal=args.guidance_goal,
         **common,
     )
@@ -82,47 +107,57 @@ def pretrained_model(args: argparse.Namespace, env) -> DiffSubgoal:
         path.parent.mkdir(parents=True, exist_ok=True)
         model.save(path)
         return model
-    model = DiffSubgoal.load(path, env=env, device="cpu", guidance_goal=args.guidance_goal, rnd_coef=args.rnd_coef)
+    model = DiffSubgoal.load(path, env=env, device="cpu", guidance_goal=args.guidance_goal, rnd_coef=rnd_coef(args))
     model.set_random_seed(args.seed)
     return model
 
 
 class Checkpoint:
-    """Model, replay buffer and curve of a run after an evaluation, written so that a kill leaves the last one whole."""
+    """
+    Model, replay buffer, RND state (``sac_her_rnd``) and curve of a run after an evaluation, written so that a kill at
+    any moment leaves the newest complete checkpoint in ``folder`` or, during the swap, in ``folder.old``.
+    """
 
     def __init__(self, folder: str) -> None:
         self.folder = Path(folder)
+        self.staging = self.folder.with_name(self.folder.name + ".partial")
+        self.previous = self.folder.with_name(self.folder.name + ".old")
 
-    def save(self, model, curve: list[dict], timings: dict[str, float]) -> None:
-        staging = self.folder.with_name(self.folder.name + ".partial")
-        staging.mkdir(parents=True, exist_ok=True)
-        model.save(staging / "model.zip")
-        model.save_replay_buffer(staging / "replay_buffer.pkl")
-        (staging / "state.json").write_text(json.dumps({"curve": curve, **timings}))
-        previous = self.folder.with_name(self.folder.name + ".old")
+    def save(self, model, curve: list[dict], timings: dict, rnd: RND | None = None) -> None:
+        shutil.rmtree(self.staging, ignore_errors=True)  # what a killed save left
         if self.folder.exists():
-            self.folder.rename(previous)
-        staging.rename(self.folder)  # the complete checkpoint appears in one rename
-        if previous.exists():
-            for child in previous.iterdir():
-                child.unlink()
-            previous.rmdir()
+            shutil.rmtree(self.previous, ignore_errors=True)  # a killed clean-up's leftovers; ``folder`` is complete
+        self.staging.mkdir(parents=True)
+        model.save(self.staging / "model.zip")
+        model.save_replay_buffer(self.staging / "replay_buffer.pkl")
+        if rnd is not None:
+            th.save({"module": rnd.state_dict(), "optimizer": rnd.optimizer.state_dict()}, self.staging / "rnd.pt")
+        (self.staging / "state.json").write_text(json.dumps({"curve": curve, **timings}))
+        if self.folder.exists():
+            self.folder.rename(self.previous)
+        self.staging.rename(self.folder)  # the complete checkpoint appears in one rename
+        shutil.rmtree(self.previous, ignore_errors=True)
 
-    def load(self, algo_class, env):
-        """The newest complete checkpoint as ``(model, curve, timings)``, or None."""
-        folder = self.folder if self.folder.exists() else self.folder.with_name(self.folder.name + ".old")
+    def load(self, algo_class, env, rnd: RND | None = None):
+        """The newest complete checkpoint as ``(model, curve, timings)`` (``rnd`` gets its saved state), or None."""
+        folder = self.folder if self.folder.exists() else self.previous
         if not (folder / "state.json").exists():
             return None
         state = json.loads((folder / "state.json").read_text())
         model = algo_class.load(folder / "model.zip", env=env, device="cpu")
         model.load_replay_buffer(folder / "replay_buffer.pkl")
+        if rnd is not None:
+            saved = th.load(folder / "rnd.pt")
+            rnd.load_state_dict(saved["module"])
+            rnd.optimizer.load_state_dict(saved["optimizer"])
         curve = state.pop("curve")
         return model, curve, state
 
 
-def main() -> None:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of one run (``benchmarks/grid.py`` parses its cells with it too)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algo", choices=["diffsubgoal", "sac_her"], required=True)
+    parser.add_argument("--algo", choices=ALGORITHMS, required=True)
     parser.add_argument("--env", default="PointMaze_UMaze-v3")
     parser.add_argument("--steps", type=int, default=30_000)
     parser.add_argument("--eval-freq", type=int, default=5_000)
@@ -135,7 +170,7 @@ def main() -> None:
     parser.add_argument("--dataset-steps", type=int, default=200_000)
     parser.add_argument("--pretrain-steps", type=int, default=10_000)
     parser.add_argument("--subgoal-steps", type=int, default=25)
-    parser.add_argument("--rnd-coef", type=float, default=0.0)
+    parser.add_argument("--rnd-coef", type=float, default=None, help="RND bonus weight (default: 0.1 for sac_her_rnd, else 0)")
     parser.add_argument("--guidance-goal", choices=["pursued_subgoal", "relabelled_goal"], default="pursued_subgoal")
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
@@ -143,7 +178,11 @@ def main() -> None:
     parser.add_argument("--tag", default="", help="suffix of the result file name")
     parser.add_argument("--out-dir", default="benchmarks/results")
     add_provenance_argument(parser)
-    args = parser.parse_args()
+    return parser
+
+
+def main() -> None:
+    args = build_parser().parse_args()
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)  # before the run: the code that runs
     os.makedirs(args.out_dir, exist_ok=True)
@@ -154,18 +193,22 @@ def main() -> None:
     run_name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}"
     checkpoint = Checkpoint(os.path.join(args.checkpoint_dir, run_name)) if args.checkpoint_dir else None
 
-    restored = checkpoint.load(DiffSubgoal if args.algo == "diffsubgoal" else SAC, env) if args.resume and checkpoint else None
+    train_env = training_env(args, env)
+    rnd = train_env.rnd if isinstance(train_env, RNDRewardWrapper) else None
+    algo_class = DiffSubgoal if args.algo == "diffsubgoal" else SAC
+    restored = checkpoint.load(algo_class, train_env, rnd) if args.resume and checkpoint else None
     if restored is not None:
         model, curve, timings = restored
         pretrain_seconds, train_seconds = timings["pretrain_seconds"], timings["train_seconds"]
+        resumed_at = [*timings.get("resumed_at", []), model.num_timesteps]
         print(f"resumed {run_name} at {model.num_timesteps} steps", flush=True)
     else:
-        curve = []
+        curve, resumed_at = [], []
         start = time.perf_counter()
         if args.algo == "diffsubgoal" and args.pretrained_dir:
             model = pretrained_model(args, env)
         else:
-            model = build_model(args, env)
+            model = build_model(args, train_env)
             model.learn(0)  # DiffSubgoal: offline pretraining happens here; SAC: nothing
         pretrain_seconds = time.perf_counter() - start
         train_seconds = pretrain_seconds
@@ -181,18 +224,21 @@ def main() -> None:
         success_rate = evaluate_success(model, eval_env, args.eval_episodes)
         curve.append({"steps": done_steps, "success_rate": success_rate, "train_seconds": train_seconds})
         print(json.dumps({"algo": args.algo, "env": args.env, "seed": args.seed, **curve[-1]}), flush=True)
+        timings = {"pretrain_seconds": pretrain_seconds, "train_seconds": train_seconds, "resumed_at": resumed_at}
         if checkpoint is not None:
-            checkpoint.save(model, curve, {"pretrain_seconds": pretrain_seconds, "train_seconds": train_seconds})
+            checkpoint.save(model, curve, timings, rnd)
 
     result = {
         "algo": args.algo,
         "env": args.env,
         "seed": args.seed,
         "args": vars(args),
+        "rnd_coef": rnd_coef(args),
         "curve": curve,
         "train_seconds": train_seconds,
         "pretrain_seconds": pretrain_seconds,
         "seconds_per_step_online": (train_seconds - pretrain_seconds) / args.steps,
+        "resumed_at": resumed_at,
         "provenance": run_provenance,
     }
     write_json(os.path.join(args.out_dir, f"{run_name}.json"), result)

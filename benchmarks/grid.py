@@ -1,0 +1,192 @@
+"""
+Run a fixed grid of benchmark cells, (env, algorithm, seed) each one ``benchmarks/train.py`` run, through a shared
+Optuna storage, so that any number of worker processes, on one machine or several, share the grid and a killed
+worker's cell is taken up again.
+
+The grid is an Optuna study with a ``GridSampler`` over ``env``, ``algo`` and ``seed``: each worker asks the study for
+a cell nobody has started, runs it as a child process (``train.py --checkpoint-dir ... --resume``) and reports its
+final success rate. The storage's heartbeat marks the cell of a worker that died (SIGKILL, lost machine, session
+end) as failed once it has been silent for ``--grace-period`` seconds, and ``RetryHeartbeatStaleTrialCallback``
+puts it back in the queue; the next worker resumes it from its newest complete checkpoint. A cell whose result file
+already exists with the same settings is reported without running again (its trial says ``reused``).
+
+    python benchmarks/grid.py work --grid sawyerreach       # in as many processes / machines as you like
+    python benchmarks/grid.py status --grid sawyerreach     # done / running / waiting / not started, per cell
+
+Several machines share a grid through one database URL (``--storage postgresql://...``) and a shared ``--results``
+folder (the checkpoints live there). A child process is killed with its worker (Linux), so a retried cell never
+runs twice at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import optuna
+from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
+from train import ALGORITHMS, build_parser, rnd_coef
+
+HERE = Path(__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class Grid:
+    """
+    A fixed grid: every (env, algorithm, seed) combination is one cell.
+
+    :param envs: Env ids; each must have an entry in ``ENV_SETTINGS``
+    :param algos: ``train.py`` algorithms
+    :param seeds: Seeds
+    """
+
+    envs: tuple[str, ...]
+    algos: tuple[str, ...] = ALGORITHMS
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+
+
+# train.py arguments per env (budget, evaluation period, DiffSubgoal's data and pretraining); the rest are
+# train.py's defaults: 2x256 nets, batch 256, learning_starts 1000, 50 evaluation episodes.
+ENV_SETTINGS = {
+    "SawyerReach-v1": "--steps 10000 --eval-freq 2000 --dataset-steps 100000 --pretrain-steps 5000 --subgoal-steps 15",
+    "FetchReach-v4": "--steps 6000 --eval-freq 1000 --dataset-steps 100000 --pretrain-steps 5000 --subgoal-steps 15",
+    "PointMaze_UMaze-v3": "--steps 30000 --eval-freq 5000",
+    "PointMaze_Medium-v3": "--steps 50000 --eval-freq 10000",
+    "PointMaze_Large-v3": "--steps 50000 --eval-freq 10000",
+}
+
+GRIDS = {
+    "sawyerreach": Grid(envs=("SawyerReach-v1",)),
+    "fetchreach": Grid(envs=("FetchReach-v4",)),
+}
+
+# train.py arguments that change what a run measures: an existing result file is reused only when they all match
+MEASURED_ARGS = (
+    "env",
+    "algo",
+    "seed",
+    "steps",
+    "eval_freq",
+    "eval_episodes",
+    "net_width",
+    "net_depth",
+    "batch_size",
+    "learning_starts",
+)
+DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal")
+
+
+def cell_arguments(env: str, algo: str, seed: int, results: Path, cell_args: str) -> list[str]:
+    """The ``train.py`` arguments of one cell: its env's settings, then ``cell_args`` (which override them)."""
+    if env not in ENV_SETTINGS:
+        raise ValueError(f"no settings for env {env!r} in benchmarks/grid.py ENV_SETTINGS (known: {sorted(ENV_SETTINGS)})")
+    return [
+        "--algo", algo, "--env", env, "--seed", str(seed), *ENV_SETTINGS[env].split(), *cell_args.split(),
+        "--out-dir", str(results), "--checkpoint-dir", str(results / "checkpoints"), "--resume",
+    ]  # fmt: skip
+
+
+def same_settings(planned: argparse.Namespace, result: dict) -> bool:
+    """Whether a result file measured what the planned cell would (same budget, nets, data and bonus)."""
+    keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if planned.algo == "diffsubgoal" else ())
+    done = argparse.Namespace(**result["args"])
+    return all(getattr(done, key, None) == getattr(planned, key) for key in keys) and rnd_coef(done) == rnd_coef(planned)
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGKILL when the worker dies, so that a retried cell never runs twice at once (Linux)."""
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def run_cell(trial: optuna.Trial, grid: Grid, results: Path, cell_args: str) -> float:
+    """Optuna objective: run (or reuse) the trial's cell and return its final success rate."""
+    env = trial.suggest_categorical("env", grid.envs)
+    algo = trial.suggest_categorical("algo", grid.algos)
+    seed = trial.suggest_categorical("seed", grid.seeds)
+    arguments = cell_arguments(env, algo, seed, results, cell_args)
+    planned = build_parser().parse_args(arguments)
+    result_file = results / f"{env}_{algo}_seed{seed}{planned.tag}.json"
+    if result_file.exists() and same_settings(planned, json.loads(result_file.read_text())):
+        trial.set_user_attr("reused", str(result_file))
+    else:
+        log = results / "logs" / f"{result_file.stem}.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        command = [sys.executable, str(HERE / "train.py"), *arguments]
+        trial.set_user_attr("command", " ".join(command))
+        with open(log, "a") as handle:
+            done = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
+        if done.returncode != 0:
+            raise RuntimeError(f"cell {env} / {algo} / seed {seed} failed with exit code {done.returncode}; see {log}")
+    return json.loads(result_file.read_text())["curve"][-1]["success_rate"]
+
+
+def open_study(name: str, grid: Grid, storage_url: str, heartbeat_interval: int, grace_period: int) -> optuna.Study:
+    storage = RDBStorage(
+        storage_url,
+        heartbeat_interval=heartbeat_interval,
+        grace_period=grace_period,
+        heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(),
+    )
+    sampler = optuna.samplers.GridSampler({"env": list(grid.envs), "algo": list(grid.algos), "seed": list(grid.seeds)})
+    return optuna.create_study(study_name=name, storage=storage, sampler=sampler, direction="maximize", load_if_exists=True)
+
+
+def cell_states(study: optuna.Study) -> dict[tuple, str]:
+    """The newest state of every cell that has a trial: ``{(env, algo, seed): "complete" | "running" | ...}``."""
+    states = {}
+    for trial in sorted(study.get_trials(deepcopy=False), key=lambda trial: trial.number):
+        if {"env", "algo", "seed"} <= trial.params.keys():
+            state = trial.state.name.lower() + (" (reused)" if "reused" in trial.user_attrs else "")
+            states[(trial.params["env"], trial.params["algo"], trial.params["seed"])] = state
+    return states
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("command", choices=["work", "status"])
+    parser.add_argument("--grid", choices=sorted(GRIDS), help="a named grid (or give --envs, --algos, --seeds)")
+    parser.add_argument("--envs", nargs="+", choices=sorted(ENV_SETTINGS))
+    parser.add_argument("--algos", nargs="+", choices=ALGORITHMS)
+    parser.add_argument("--seeds", nargs="+", type=int)
+    parser.add_argument("--study", default=None, help="study name (default: the grid's name)")
+    parser.add_argument("--results", default=str(HERE / "results"), help="result files, checkpoints and logs")
+    parser.add_argument("--storage", default=None, help="Optuna RDB URL (default: sqlite file grid.db in --results)")
+    parser.add_argument("--cell-args", default="", help="extra train.py arguments for every cell (override the env's)")
+    parser.add_argument("--heartbeat-interval", type=int, default=60, help="seconds between a worker's heartbeats")
+    parser.add_argument("--grace-period", type=int, default=300, help="silent seconds before a cell is taken up again")
+    args = parser.parse_args()
+    grid = GRIDS[args.grid] if args.grid else Grid(envs=())
+    grid = Grid(
+        envs=tuple(args.envs or grid.envs),
+        algos=tuple(args.algos or grid.algos),
+        seeds=tuple(args.seeds if args.seeds is not None else grid.seeds),
+    )
+    if not grid.envs:
+        parser.error("give --grid or --envs")
+    name = args.study or args.grid or "_".join(grid.envs)
+    results = Path(args.results).resolve()
+    results.mkdir(parents=True, exist_ok=True)
+    storage = args.storage or f"sqlite:///{results / 'grid.db'}"
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # the heartbeat's
+    study = open_study(name, grid, storage, args.heartbeat_interval, args.grace_period)
+    if args.command == "work":
+        study.optimize(lambda trial: run_cell(trial, grid, results, args.cell_args))
+    states = cell_states(study)
+    for env in grid.envs:
+        for algo in grid.algos:
+            for seed in grid.seeds:
+                print(f"{env:24s} {algo:12s} seed {seed}: {states.get((env, algo, seed), 'not started')}")
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    main()
