@@ -1,0 +1,117 @@
+"""
+The benchmark runner survives SIGKILL: ``benchmarks/train.py --resume`` continues a killed run from its newest complete
+checkpoint into the same result file (model, replay buffer, RND state and curve), and ``benchmarks/grid.py`` takes a
+killed worker's cell up again through the Optuna storage's heartbeat, killing the worker's child with it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch as th
+
+REPO = Path(__file__).resolve().parent.parent
+TRAIN = REPO / "benchmarks" / "train.py"
+GRID = REPO / "benchmarks" / "grid.py"
+# Tiny cells: 3 evaluations of 400 steps on UMaze (episodes last up to 300 steps, so learning starts after one)
+TINY = "--steps 1200 --eval-freq 400 --eval-episodes 2 --net-width 16 --batch-size 32 --learning-starts 350"
+
+pytestmark = pytest.mark.slow
+
+
+def _environment() -> dict[str, str]:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+
+
+def _wait_for(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.2)
+
+
+def _checkpoint_steps(folder: Path) -> int:
+    """Steps of the newest complete checkpoint in ``folder`` (0 when there is none yet)."""
+    state = folder / "state.json"
+    try:
+        return json.loads(state.read_text())["curve"][-1]["steps"]
+    except (FileNotFoundError, json.JSONDecodeError):
+        return 0
+
+
+def _processes_mentioning(text: str) -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if text in (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode():
+                    pids.append(int(entry.name))
+            except OSError:
+                pass
+    return pids
+
+
+def test_train_resumes_after_sigkill(tmp_path: Path) -> None:
+    command = [sys.executable, str(TRAIN), "--algo", "sac_her_rnd", "--env", "PointMaze_UMaze-v3", *TINY.split()]
+    command += ["--out-dir", str(tmp_path), "--checkpoint-dir", str(tmp_path / "checkpoints"), "--resume"]
+    checkpoint = tmp_path / "checkpoints" / "PointMaze_UMaze-v3_sac_her_rnd_seed0"
+    first = subprocess.Popen(command, env=_environment(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for(lambda: _checkpoint_steps(checkpoint) >= 400, 120, "the first checkpoint")
+    finally:
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+    killed_at = _checkpoint_steps(checkpoint)
+    assert killed_at in (400, 800), "killed before the run ended"
+    assert not (tmp_path / "PointMaze_UMaze-v3_sac_her_rnd_seed0.json").exists()
+
+    resumed = subprocess.run(command, env=_environment(), capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"resumed PointMaze_UMaze-v3_sac_her_rnd_seed0 at {killed_at} steps" in resumed.stdout
+    result = json.loads((tmp_path / "PointMaze_UMaze-v3_sac_her_rnd_seed0.json").read_text())
+    assert [point["steps"] for point in result["curve"]] == [400, 800, 1200]
+    assert result["resumed_at"] == [killed_at]
+    assert result["rnd_coef"] == 0.1
+    # The RND normaliser counted every step of the run, before and after the kill: its state was restored.
+    rnd_state = th.load(checkpoint / "rnd.pt")["module"]
+    assert rnd_state["input_count"].item() == pytest.approx(1200, abs=1)
+
+
+def test_grid_takes_up_a_killed_workers_cell(tmp_path: Path) -> None:
+    grid = [sys.executable, str(GRID), "work", "--envs", "PointMaze_UMaze-v3", "--algos", "sac", "sac_her"]
+    grid += ["--seeds", "0", "--results", str(tmp_path), "--cell-args", TINY]
+    grid += ["--heartbeat-interval", "1", "--grace-period", "2"]
+    first = subprocess.Popen(grid, env=_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    checkpoints = tmp_path / "checkpoints"
+    try:
+        _wait_for(lambda: any(_checkpoint_steps(folder) >= 400 for folder in checkpoints.glob("*seed0")), 120, "a checkpoint")
+    finally:
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+    # The worker's child (the train.py run of its cell) dies with it
+    _wait_for(lambda: not _processes_mentioning(str(tmp_path / "checkpoints")), 10, "the killed worker's child to exit")
+    killed = [folder.name for folder in checkpoints.glob("*seed0") if _checkpoint_steps(folder) < 1200]
+    assert len(killed) == 1, "one cell was interrupted"
+    time.sleep(3)  # past the grace period: the killed cell's heartbeat is stale
+
+    second = subprocess.run(grid, env=_environment(), capture_output=True, text=True, timeout=300)
+    assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-2000:]
+    assert "PointMaze_UMaze-v3       sac          seed 0: complete" in second.stdout
+    assert "PointMaze_UMaze-v3       sac_her      seed 0: complete" in second.stdout
+    for algo in ("sac", "sac_her"):
+        result = json.loads((tmp_path / f"PointMaze_UMaze-v3_{algo}_seed0.json").read_text())
+        assert [point["steps"] for point in result["curve"]] == [400, 800, 1200]
+        assert bool(result["resumed_at"]) == (f"PointMaze_UMaze-v3_{algo}_seed0" in killed)
+
+    # Another study over the same cells: their result files exist with the same settings, so nothing runs again
+    again = subprocess.run([*grid, "--study", "again"], env=_environment(), capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert again.stdout.count("complete (reused)") == 2
