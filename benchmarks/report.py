@@ -31,7 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
-LABELS = {"diffsubgoal": "DiffSubgoal", "sac_her": "SB3 SAC+HER"}
+LABELS = {"diffsubgoal": "DiffSubgoal", "sac": "SB3 SAC", "sac_her": "SB3 SAC+HER", "sac_her_rnd": "SB3 SAC+HER+RND"}
+# What each algorithm learns from besides its own online experience
+INPUTS = {
+    "diffsubgoal": "observation-only dataset ({dataset_steps} transitions; no actions, no rewards)",
+    "sac": "none",
+    "sac_her": "none",
+    "sac_her_rnd": "none",
+}
 MARKER = re.compile(r"<!-- table:(?P<name>[\w.-]+) -->\n(?P<body>.*?)<!-- /table -->", re.DOTALL)
 REPO = Path(__file__).resolve().parent.parent
 
@@ -51,6 +58,11 @@ def load_results(folder: str) -> dict[str, dict[str, list[dict]]]:
     return grouped
 
 
+def label_order(name: str) -> tuple[int, str]:
+    """Sort key of an algorithm or variant: LABELS' order first, then the rest by name."""
+    return (list(LABELS).index(name), name) if name in LABELS else (len(LABELS), name)
+
+
 def curve_matrix(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     """Steps (n_points,) and success rates (n_seeds, n_points), truncated to the shortest run."""
     length = min(len(run["curve"]) for run in runs)
@@ -63,22 +75,22 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str) -> str:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(6, 4))
+    figure = Figure(figsize=(6, 4.6), layout="constrained")
     FigureCanvasAgg(figure)
     axis = figure.add_subplot()
-    for algo, runs in sorted(algos.items()):
+    for algo, runs in sorted(algos.items(), key=lambda item: label_order(item[0])):
         steps, success = curve_matrix(runs)
         mean, half_width = np.array([mean_and_ci(success[:, index]) for index in range(len(steps))]).T
         seeds = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
-        axis.plot(steps, mean, marker="o", label=f"{LABELS.get(algo, algo)} ({seeds})")
-        axis.fill_between(steps, np.clip(mean - half_width, 0, 1), np.clip(mean + half_width, 0, 1), alpha=0.2)
+        color = f"C{label_order(algo)[0] % 10}" if algo in LABELS else None  # the same colour in every figure
+        axis.plot(steps, mean, marker="o", color=color, label=f"{LABELS.get(algo, algo)} ({seeds})")
+        axis.fill_between(steps, np.clip(mean - half_width, 0, 1), np.clip(mean + half_width, 0, 1), color=color, alpha=0.2)
     axis.set_xlabel("online env steps")
     axis.set_ylabel("success rate (50 eval episodes)")
     axis.set_ylim(-0.02, 1.02)
     axis.set_title(f"{env} (mean over seeds, shaded: 95 % t-interval)", fontsize=10)
     axis.grid(alpha=0.3)
-    axis.legend(loc="best")
-    figure.tight_layout()
+    figure.legend(loc="outside lower center", ncols=2, fontsize=9)  # below the axes: it never covers a curve
     figure.savefig(path, dpi=110)
     return path
 
@@ -115,6 +127,62 @@ def steps_to(steps: np.ndarray, success: np.ndarray, threshold: float) -> str:
     """First evaluation at which the seed-mean success reaches ``threshold``, or "> budget"."""
     reached = np.flatnonzero(success.mean(axis=0) >= threshold)
     return _steps(int(steps[reached[0]])) if len(reached) else f"> {_steps(int(steps[-1]))}"
+
+
+def ratio_to_reference(
+    steps: np.ndarray, success: np.ndarray, reference: tuple[np.ndarray, np.ndarray], threshold: float
+) -> str:
+    """
+    Steps to ``threshold`` divided by the reference's (benchmark protocol): "< x" when only this one reaches it within
+    its budget (x = its steps / the reference's budget), "> x" when only the reference does, "n/a" when neither.
+    """
+
+    def first(steps: np.ndarray, success: np.ndarray) -> int | None:
+        reached = np.flatnonzero(success.mean(axis=0) >= threshold)
+        return int(steps[reached[0]]) if len(reached) else None
+
+    ours, theirs = first(steps, success), first(*reference)
+    if ours is not None and theirs is not None:
+        return f"{ours / theirs:.2f}"
+    if ours is not None:
+        return f"< {ours / int(reference[0][-1]):.2f}"
+    if theirs is not None:
+        return f"> {int(steps[-1]) / theirs:.2f}"
+    return "n/a"
+
+
+def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
+    """
+    Every algorithm on one env: success at each evaluation (mean ± 95 % t-interval over seeds), online steps to 50 %
+    and 80 % of the seed-mean success and their ratio to SB3 SAC+HER, time per online step, pretraining time, and
+    what the algorithm learns from besides its online experience.
+    """
+    lines = [
+        "| algorithm | seeds | success at each eval: mean ± 95 % CI (t, over seeds) | steps to 50 % (ratio to SAC+HER) | "
+        "steps to 80 % (ratio) | ms per online step | pretraining s | learns also from |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    reference = curve_matrix(algos["sac_her"]) if "sac_her" in algos else None
+    for algo, runs in sorted(algos.items(), key=lambda item: label_order(item[0])):
+        steps, success = curve_matrix(runs)
+        cells = []
+        for index, step in enumerate(steps):
+            mean, half_width = mean_and_ci(success[:, index])
+            cells.append(f"{_steps(int(step))}: {mean:.2f} ± {half_width:.2f}")
+        to = {}
+        for threshold in (0.5, 0.8):
+            ratio = ratio_to_reference(steps, success, reference, threshold) if reference and algo != "sac_her" else "1"
+            to[threshold] = (
+                f"{steps_to(steps, success, threshold)} ({ratio})" if reference else steps_to(steps, success, threshold)
+            )
+        per_step = np.mean([run["seconds_per_step_online"] for run in runs]) * 1000
+        pretrain = np.mean([run["pretrain_seconds"] for run in runs])
+        inputs = INPUTS.get(algo, "?").format(**runs[0]["args"])
+        lines.append(
+            f"| {LABELS.get(algo, algo)} | {len(runs)} | {'; '.join(cells)} | {to[0.5]} | {to[0.8]} | {per_step:.1f} |"
+            f" {pretrain:.0f} | {inputs} |"
+        )
+    return "\n".join(lines)
 
 
 def load_variant_results(folder: str, key: str) -> dict[str, dict[str, list[dict]]]:
@@ -331,6 +399,9 @@ OTHER_SECTIONS = {
 STUDIES = {"guidance_goal": ("guidance_goal", "guidance_goal")}
 
 
+# Side-by-side comparisons of algorithms, one table and figure per env: section prefix -> results subfolder
+COMPARISONS = {"paper_envs": "paper_envs"}
+
 # Re-runs of committed runs with newer code: section name -> results subfolder
 RERUNS = {"learning_unchanged": "unchanged"}
 
@@ -364,6 +435,12 @@ def sections(folder: str) -> dict[str, str]:
         study = load_variant_results(os.path.join(folder, subfolder), key)
         if study:
             out[name] = table_variants(study, key) + "\n\n" + table_runs(load_results(os.path.join(folder, subfolder)))
+    for prefix, subfolder in COMPARISONS.items():
+        compared = load_results(os.path.join(folder, subfolder))
+        for env, algos in sorted(compared.items()):
+            out[f"{prefix}_{env_section(env)}"] = table_comparison(env, algos)
+        if compared:
+            out[f"{prefix}_runs"] = table_runs(compared) + "\n\n" + table_commands(compared)
     for name, subfolder in RERUNS.items():
         reruns = load_results(os.path.join(folder, subfolder))
         if reruns:
@@ -411,6 +488,9 @@ def main() -> None:
         os.makedirs(args.figures, exist_ok=True)
         for env, algos in sorted(load_results(args.results).items()):
             print(f"drew {plot_env(env, algos, os.path.join(args.figures, f'{env}.png'))}")
+        for prefix, subfolder in COMPARISONS.items():
+            for env, algos in sorted(load_results(os.path.join(args.results, subfolder)).items()):
+                print(f"drew {plot_env(env, algos, os.path.join(args.figures, f'{env}_{prefix}.png'))}")
         for name, (subfolder, key) in STUDIES.items():
             for env, variants in sorted(load_variant_results(os.path.join(args.results, subfolder), key).items()):
                 print(f"drew {plot_env(env, variants, os.path.join(args.figures, f'{env}_{name}.png'))}")
