@@ -170,6 +170,58 @@ def dataset_plot(args: argparse.Namespace) -> None:
     print(f"coverage picture: {plot_dataset_coverage(dataset, env_id, args.output)}")
 
 
+def plot_curves(args: argparse.Namespace) -> None:
+    from sb3_diffsubgoal.learning_curves import find_runs, load_success_curve, plot_learning_curves
+
+    if args.label and len(args.label) != len(args.runs):
+        raise ValueError(f"got {len(args.label)} --label for {len(args.runs)} runs: give one per run or none")
+    grouped: dict[str, list] = {}
+    for index, path in enumerate(args.runs):
+        for label, runs in find_runs(path).items():
+            curves = [load_success_curve(run, window=args.window) for run in runs]
+            grouped.setdefault(args.label[index] if args.label else label, []).extend(curves)
+    print(f"learning curves: {plot_learning_curves(grouped, args.output, title=args.title)}")
+
+
+def _load_model_and_env(args: argparse.Namespace):
+    _set_threads()
+    from sb3_diffsubgoal import DiffSubgoal
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+
+    env_kwargs = {"continuing_task": False} if args.env.startswith(("PointMaze", "AntMaze")) else {}
+    return DiffSubgoal.load(args.model, device="cpu"), make_goal_env(args.env, **env_kwargs)
+
+
+def plot_subgoals(args: argparse.Namespace) -> None:
+    from sb3_diffsubgoal.common.evaluation import rollout_with_subgoals
+    from sb3_diffsubgoal.envs.mazes import maze_layout
+    from sb3_diffsubgoal.viz import plot_goal_trajectory, plot_subgoal_chain
+
+    model, env = _load_model_and_env(args)
+    episode = rollout_with_subgoals(model, env, seed=args.seed)
+    title = f"{args.env}, reset seed {args.seed}: {'success' if episode['success'] else 'failure'}"
+    if maze_layout(args.env) is not None:
+        path = plot_subgoal_chain(args.env, episode["achieved_goals"], episode["subgoals"], episode["desired_goal"],
+                                  args.output, title=title)  # fmt: skip
+    else:
+        path = plot_goal_trajectory(episode["achieved_goals"], episode["subgoals"], episode["desired_goal"], args.output,
+                                    title=title)  # fmt: skip
+    print(f"subgoals: {path}")
+
+
+def plot_values(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from sb3_diffsubgoal.viz import plot_value_map
+
+    model, env = _load_model_and_env(args)
+    observation, _ = env.reset(seed=args.seed)
+    goal = observation["desired_goal"] if args.goal is None else np.array(args.goal, dtype=np.float32)
+    if goal.shape != observation["desired_goal"].shape:
+        raise ValueError(f"--goal has {goal.size} coordinates; {args.env}'s goals have {observation['desired_goal'].size}")
+    print(f"value map: {plot_value_map(args.env, model.predict_value, observation, goal, args.output)}")
+
+
 def _shows_default(default: object) -> bool:
     return default is not None and default is not False and default is not argparse.SUPPRESS
 
@@ -280,10 +332,35 @@ def build_parser() -> argparse.ArgumentParser:
     corrupt.add_argument("--output", "-o", required=True, help="output .npz path")
     corrupt.set_defaults(func=dataset_corrupt)
 
+    plots = commands.add_parser("plot", help="learning curves of runs; subgoals and values of a saved model")
+    plot_commands = plots.add_subparsers(dest="plot_command", required=True, parser_class=_DefaultsParser)
+    curves = plot_commands.add_parser("curves", help="success vs online steps from evaluations.npz / Monitor files")
+    curves.add_argument("runs", nargs="+", help="evaluations.npz or Monitor files, run folders, or rl-zoo3 logs/<algo>")
+    curves.add_argument("--label", action="append", help="legend label per run path (repeat; same label: averaged)")
+    curves.add_argument("--window", type=int, default=100, help="Monitor files: episodes in the rolling mean")
+    curves.add_argument("--title", default="Success rate during training")
+    curves.add_argument("--output", "-o", required=True, help="output PNG path")
+    curves.set_defaults(func=plot_curves)
+    subgoals = _model_plot_parser(plot_commands, "subgoals", "one deterministic episode of a saved model and its subgoals")
+    subgoals.set_defaults(func=plot_subgoals)
+    values = _model_plot_parser(plot_commands, "values", "the model's V(s, g) over a maze for one goal")
+    values.add_argument("--goal", type=float, nargs="+", default=None, help="goal coordinates (default: a reset's)")
+    values.set_defaults(func=plot_values)
+
     # rl-zoo3 bridge: main() forwards everything after the command to sb3_diffsubgoal.zoo.main (listed here for --help)
     for command, text in ZOO_COMMANDS.items():
         commands.add_parser(command, help=text, add_help=False)
     return parser
+
+
+def _model_plot_parser(plot_commands, name: str, text: str) -> argparse.ArgumentParser:
+    """A ``plot`` sub-command that reads a saved model: the model, its env, a reset seed and the output."""
+    command = plot_commands.add_parser(name, help=text)
+    command.add_argument("model", help="a saved DiffSubgoal model (.zip)")
+    command.add_argument("--env", required=True, help="env id the model was trained on")
+    command.add_argument("--seed", type=int, default=0, help="reset seed of the episode (values: of the goal)")
+    command.add_argument("--output", "-o", required=True, help="output PNG path")
+    return command
 
 
 class _DefaultsParser(argparse.ArgumentParser):

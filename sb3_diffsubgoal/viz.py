@@ -1,5 +1,5 @@
 """
-Pictures of mazes, dataset coverage and subgoal chains.
+Pictures of mazes, dataset coverage, subgoal chains and learned values.
 
 Figures are built with the object-oriented matplotlib API on an Agg canvas, so nothing touches pyplot's global state
 or opens a window.
@@ -8,6 +8,7 @@ or opens a window.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -204,3 +205,117 @@ def _draw_chain(figure: Figure, ax: Axes, achieved_goals: np.ndarray, subgoals: 
     ax.plot(achieved_goals[:, 0], achieved_goals[:, 1], color="k", linewidth=1.2, label="agent path", zorder=3)
     points = ax.scatter(subgoals[:, 0], subgoals[:, 1], c=times, cmap="viridis", s=14, label="subgoals", zorder=4)
     figure.colorbar(points, ax=ax, fraction=0.046, pad=0.04, label="time step")
+
+
+def maze_states_at(reference_observation: dict[str, np.ndarray], points: np.ndarray) -> dict[str, np.ndarray]:
+    """
+    Goal observations of the agent placed at each of ``points``, the rest of its state as in ``reference_observation``
+    (a reset observation: at rest). The achieved goal becomes the point; so do the observation's leading entries when
+    they hold the position (PointMaze's ``[x, y, vx, vy]``; AntMaze's observation leaves the torso xy out).
+
+    :param reference_observation: One goal observation dict (``observation``, ``achieved_goal``, ``desired_goal``).
+    :param points: (N, goal_dim) positions.
+    :return: The batched goal observation, N rows.
+    """
+    points = np.asarray(points, dtype=np.float32)
+    batch = {
+        key: np.repeat(np.asarray(value, dtype=np.float32)[None], len(points), axis=0)
+        for key, value in reference_observation.items()
+    }
+    goal_dim = batch["achieved_goal"].shape[1]
+    if np.allclose(batch["observation"][0, :goal_dim], batch["achieved_goal"][0]):
+        batch["observation"][:, :goal_dim] = points
+    batch["achieved_goal"] = points.copy()
+    return batch
+
+
+def plot_value_map(
+    env_id: str,
+    value_fn: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray],
+    reference_observation: dict[str, np.ndarray],
+    goal: np.ndarray,
+    path: str | os.PathLike,
+    points_per_cell: int = 12,
+    title: str = "",
+) -> str:
+    """
+    Draw a learned value V(s, g) over the free cells of a maze, for one goal g.
+
+    :param env_id: Maze env id (walls and cell size).
+    :param value_fn: ``(observations, goal) -> values``, e.g. :meth:`DiffSubgoal.predict_value`.
+    :param reference_observation: Observation whose non-position state every point keeps (see :func:`maze_states_at`).
+    :param goal: (goal_dim,) goal g.
+    :param path: PNG file to write.
+    :param points_per_cell: Grid points per cell side.
+    :param title: Figure title.
+    :return: The path of the PNG.
+    """
+    layout = require_maze_layout(env_id)
+    goal = np.asarray(goal, dtype=np.float32).reshape(-1)
+    n = points_per_cell
+    xs = (np.arange(layout.n_cols * n) + 0.5) / n * layout.scaling - layout.x_center
+    ys = layout.y_center - (np.arange(layout.n_rows * n) + 0.5) / n * layout.scaling
+    grid_x, grid_y = np.meshgrid(xs, ys)
+    free = np.repeat(np.repeat(layout.free, n, axis=0), n, axis=1)
+    points = np.stack([grid_x[free], grid_y[free]], axis=1)
+    values = np.full(free.shape, np.nan)
+    values[free] = np.asarray(value_fn(maze_states_at(reference_observation, points), goal), dtype=np.float64)
+
+    figure, ax = _new_figure(_figure_size(layout.maze_map))
+    extent = (-layout.x_center, layout.x_center, -layout.y_center, layout.y_center)
+    image = ax.imshow(values, extent=extent, origin="upper", cmap="viridis", interpolation="nearest", zorder=1)
+    figure.colorbar(image, ax=ax, fraction=0.046, pad=0.04, label="V(s, g)  (higher: fewer steps to g)")
+    draw_maze(ax, layout.maze_map, layout.scaling)
+    ax.plot(*goal[:2], marker="*", markersize=16, color="gold", markeredgecolor="k", label="goal g", zorder=5)
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    ax.set_title(title or f"{env_id}: V(s, g) with the agent at rest at each point", fontsize=9)
+    return _save(figure, path)
+
+
+def plot_goal_trajectory(
+    achieved_goals: np.ndarray,
+    subgoals: np.ndarray,
+    desired_goal: np.ndarray,
+    path: str | os.PathLike,
+    dim_names: Sequence[str] | None = None,
+    title: str = "",
+) -> str:
+    """
+    Draw, for any goal env, each goal coordinate along one episode: the achieved goal, the subgoal followed at each
+    step and the desired goal (one panel per coordinate; mazes have :func:`plot_subgoal_chain`).
+
+    :param achieved_goals: (T, G) achieved goal before each step.
+    :param subgoals: (T, G) subgoal followed at each step.
+    :param desired_goal: (G,) desired goal.
+    :param path: PNG file to write.
+    :param dim_names: Name of each coordinate (default ``goal[i]``).
+    :param title: Figure title.
+    :return: The path of the PNG.
+    """
+    achieved_goals = np.asarray(achieved_goals, dtype=np.float64).reshape(len(achieved_goals), -1)
+    subgoals = np.asarray(subgoals, dtype=np.float64).reshape(len(subgoals), -1)
+    desired_goal = np.asarray(desired_goal, dtype=np.float64).reshape(-1)
+    if achieved_goals.shape != subgoals.shape or achieved_goals.shape[1] != len(desired_goal):
+        raise ValueError(
+            f"shapes differ: achieved_goals {achieved_goals.shape}, subgoals {subgoals.shape}, "
+            f"desired_goal {desired_goal.shape}"
+        )
+    n_dims = len(desired_goal)
+    names = list(dim_names) if dim_names is not None else [f"goal[{dim}]" for dim in range(n_dims)]
+    n_cols = min(n_dims, 3)
+    n_rows = -(-n_dims // n_cols)
+    figure = Figure(figsize=(3.4 * n_cols, 2.4 * n_rows + 0.6), layout="constrained")
+    FigureCanvasAgg(figure)
+    steps = np.arange(len(subgoals))
+    for dim in range(n_dims):
+        ax = figure.add_subplot(n_rows, n_cols, dim + 1)
+        ax.plot(steps, achieved_goals[:, dim], color="k", linewidth=1.2, label="achieved goal")
+        ax.scatter(steps, subgoals[:, dim], c=steps, cmap="viridis", s=8, label="subgoal followed")
+        ax.axhline(desired_goal[dim], color="goldenrod", linestyle="--", label="desired goal")
+        ax.set_title(names[dim], fontsize=8)
+        ax.set_xlabel("time step", fontsize=8)
+        ax.grid(alpha=0.3)
+        if dim == 0:
+            figure.legend(loc="outside lower center", ncols=3, fontsize=8)
+    figure.suptitle(title, fontsize=10)
+    return _save(figure, path)

@@ -507,6 +507,28 @@ class DiffSubgoal(AtomicSaves, GuidedSAC):
         subgoals = self._propose_subgoals(batch, deterministic)
         return subgoals if batched else subgoals[0]
 
+    def predict_value(self, observation: dict[str, np.ndarray], goal: np.ndarray | None = None) -> np.ndarray:
+        """
+        The learned state-goal value V̄(s, g), the mean of V's two heads (about minus the discounted number of steps
+        from s to g, section 3), for plots and debugging.
+
+        :param observation: Goal observation dict (batched or single); s = [observation, achieved_goal]
+        :param goal: Goals g in goal space, one per observation or one for all (default: the desired goals)
+        :return: Values, (B,) for a batch, a 0-d array for a single observation
+        """
+        goal_shape = self.observation_space["desired_goal"].shape  # type: ignore[index]
+        batch, batched = as_goal_batch(observation, goal_shape)
+        goals = np.asarray(batch["desired_goal"] if goal is None else goal, dtype=np.float32).reshape(-1, *goal_shape)
+        if len(goals) not in (1, len(batch["desired_goal"])):
+            raise ValueError(
+                f"goal has {len(goals)} rows for {len(batch['desired_goal'])} observations; give one or one per row"
+            )
+        states = th.as_tensor(high_level_state(batch), device=self.device).float()
+        goals_th = th.as_tensor(goals.reshape(len(goals), -1), device=self.device).expand(len(states), -1)
+        with th.no_grad():
+            values = self.value_net.value(states, goals_th).cpu().numpy()
+        return values if batched else values[0]
+
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
