@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 
@@ -18,7 +19,8 @@ def build_mlp(
     layer_norm: bool = False,
 ) -> nn.Sequential:
     """
-    Build a multi-layer perceptron ``Linear -> [LayerNorm] -> activation`` per hidden layer, then a linear output.
+    Build a multi-layer perceptron ``Linear -> [LayerNorm] -> activation`` per hidden layer, then a linear output
+    (SB3's ``create_mlp``, the LayerNorm as one of its ``post_linear_modules``).
 
     :param input_dim: Size of the input vector
     :param output_dim: Size of the output vector
@@ -27,16 +29,10 @@ def build_mlp(
     :param layer_norm: Whether to add a LayerNorm after each hidden linear layer
     :return: The network
     """
-    layers: list[nn.Module] = []
-    last_dim = input_dim
-    for width in net_arch:
-        layers.append(nn.Linear(last_dim, width))
-        if layer_norm:
-            layers.append(nn.LayerNorm(width))
-        layers.append(activation_fn())
-        last_dim = width
-    layers.append(nn.Linear(last_dim, output_dim))
-    return nn.Sequential(*layers)
+    post_linear_modules: list[type[nn.Module]] | None = [nn.LayerNorm] if layer_norm else None
+    return nn.Sequential(
+        *create_mlp(input_dim, output_dim, list(net_arch), activation_fn, post_linear_modules=post_linear_modules)
+    )
 
 
 class Normalizer(nn.Module):

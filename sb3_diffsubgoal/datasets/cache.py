@@ -2,7 +2,8 @@
 Generated datasets cached on disk: the cache folder, the file naming, the checks of the parameters that name a file
 (env id, number of steps, seed), the atomic write and the lock that lets one process generate a file while others wait.
 
-The cache folder is ``cache_dir``, else ``$SB3_DIFFSUBGOAL_CACHE``, else ``~/.cache/sb3_diffsubgoal``; a dataset lives
+The cache folder is ``cache_dir``, else ``$SB3_DIFFSUBGOAL_CACHE``, else the user cache folder of
+``platformdirs`` (``~/.cache/sb3_diffsubgoal`` on Linux, under ``$XDG_CACHE_HOME`` when set); a dataset lives
 at ``<cache>/datasets/<env_id>_<n_steps>_seed<seed>.npz``. The ``"generated:..."`` source strings that name these
 files are handled by :mod:`sb3_diffsubgoal.datasets.sources`.
 """
@@ -13,6 +14,7 @@ import logging
 import os
 import sys
 
+import platformdirs
 from filelock import FileLock, Timeout
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
@@ -31,7 +33,7 @@ def cache_root(cache_dir: str | os.PathLike | None = None) -> str:
     """
     if cache_dir is not None:
         return os.fspath(cache_dir)
-    return os.environ.get(CACHE_ENV_VAR) or os.path.join(os.path.expanduser("~"), ".cache", "sb3_diffsubgoal")
+    return os.environ.get(CACHE_ENV_VAR) or platformdirs.user_cache_dir("sb3_diffsubgoal")
 
 
 def check_generation_parameters(env_id: str, n_steps: int, seed: int) -> None:

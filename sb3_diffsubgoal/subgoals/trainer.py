@@ -8,10 +8,10 @@ from typing import Any, Protocol
 import numpy as np
 import torch as th
 from stable_baselines3.common.logger import Logger
-from tqdm.auto import tqdm
 
 from sb3_diffsubgoal.common.guards import check_finite_parameters
 from sb3_diffsubgoal.common.metrics import TrainingMetrics
+from sb3_diffsubgoal.common.progress import make_progress_bar
 from sb3_diffsubgoal.common.trajectories import TrajectoryStore
 from sb3_diffsubgoal.common.utils import fused_polyak_update
 from sb3_diffsubgoal.subgoals.diffusion import (
@@ -173,7 +173,9 @@ class SubgoalTrainer:
         self.fit_normalizers(source.trajectories)
         window = TrainingMetrics()
         averages: dict[str, Any] = {}
-        for step in tqdm(range(1, n_steps + 1), desc="pretraining V and subgoal policy", disable=not progress_bar):
+        for step in make_progress_bar(
+            range(1, n_steps + 1), desc="pretraining V and subgoal policy", disable=not progress_bar
+        ):
             window.add(step, self.train_step(source, batch_size))
             if step % log_interval == 0 or step == n_steps:
                 averages = window.read("pretraining" if self.check_finite else None)

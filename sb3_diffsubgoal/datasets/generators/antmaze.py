@@ -13,8 +13,8 @@ from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
-from tqdm.auto import tqdm
 
+from sb3_diffsubgoal.common.progress import make_progress_bar
 from sb3_diffsubgoal.datasets.format import ObservationDataset
 from sb3_diffsubgoal.datasets.generators.ant_controller import WEIGHTS_FILE, AntWaypointController
 from sb3_diffsubgoal.datasets.generators.common import provenance
@@ -128,7 +128,7 @@ def generate_antmaze(
     totals = {"targets_reached": 0, "flipped": 0}
     collected = 0
     try:
-        with tqdm(total=n_steps, disable=not progress_bar, desc=f"{env_id} data", unit="step") as progress:
+        with make_progress_bar(total=n_steps, disable=not progress_bar, desc=f"{env_id} data", unit="step") as progress:
             while collected < n_steps:
                 max_steps = min(episode_length, n_steps - collected)
                 episode, counts = run_ant_episode(env, planner, controller, rng, max_steps, noise)

@@ -7,8 +7,8 @@ from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
-from tqdm.auto import tqdm
 
+from sb3_diffsubgoal.common.progress import make_progress_bar
 from sb3_diffsubgoal.datasets.format import ObservationDataset
 from sb3_diffsubgoal.envs import register_robotics_envs
 
@@ -76,7 +76,7 @@ def collect_scripted_episodes(
     action_dim = int(np.prod(env.action_space.shape))
     episodes: list[dict[str, np.ndarray]] = []
     collected = 0
-    with tqdm(total=n_steps, disable=not progress_bar, desc=desc, unit="step") as progress:
+    with make_progress_bar(total=n_steps, disable=not progress_bar, desc=desc, unit="step") as progress:
         while collected < n_steps:
             obs, _ = env.reset(seed=int(rng.integers(2**31)))
             script = new_script(obs)

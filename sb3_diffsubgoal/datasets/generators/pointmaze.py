@@ -11,8 +11,8 @@ from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
-from tqdm.auto import tqdm
 
+from sb3_diffsubgoal.common.progress import make_progress_bar
 from sb3_diffsubgoal.datasets.format import ObservationDataset
 from sb3_diffsubgoal.datasets.generators.common import provenance
 from sb3_diffsubgoal.datasets.generators.maze_planner import MazePlanner, sample_target
@@ -87,7 +87,7 @@ def run_controller(
     action_noise = noise * rng.standard_normal(actions.shape)
     xy = obs["observation"][:2]
     target_xy, target_cell = sample_target(planner, rng, planner.cell_of(xy[0], xy[1]))
-    with tqdm(total=n_steps, disable=not progress_bar, desc="PointMaze data", unit="step") as progress:
+    with make_progress_bar(total=n_steps, disable=not progress_bar, desc="PointMaze data", unit="step") as progress:
         for t in range(n_steps):
             state = observations[t]
             xy = state[:2]
