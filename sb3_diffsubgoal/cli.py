@@ -195,7 +195,7 @@ def _load_model_and_env(args: argparse.Namespace):
 def plot_subgoals(args: argparse.Namespace) -> None:
     from sb3_diffsubgoal.common.evaluation import rollout_with_subgoals
     from sb3_diffsubgoal.envs.mazes import maze_layout
-    from sb3_diffsubgoal.viz import plot_goal_trajectory, plot_subgoal_chain
+    from sb3_diffsubgoal.viz import goal_dim_names, plot_goal_trajectory, plot_subgoal_chain
 
     model, env = _load_model_and_env(args)
     episode = rollout_with_subgoals(model, env, seed=args.seed)
@@ -204,8 +204,9 @@ def plot_subgoals(args: argparse.Namespace) -> None:
         path = plot_subgoal_chain(args.env, episode["achieved_goals"], episode["subgoals"], episode["desired_goal"],
                                   args.output, title=title)  # fmt: skip
     else:
+        names = goal_dim_names(args.env, episode["desired_goal"].size)
         path = plot_goal_trajectory(episode["achieved_goals"], episode["subgoals"], episode["desired_goal"], args.output,
-                                    title=title)  # fmt: skip
+                                    dim_names=names, title=title)  # fmt: skip
     print(f"subgoals: {path}")
 
 

@@ -14,10 +14,13 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
+from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
+from sb3_diffsubgoal.envs.kitchen import KITCHEN_GOAL_ID
+from sb3_diffsubgoal.envs.kitchen import goal_dim_names as kitchen_goal_names
 from sb3_diffsubgoal.envs.mazes import MazeLayout, is_wall, maze_layout, require_maze_layout
 
 WALL_COLOR = "0.55"
@@ -86,34 +89,71 @@ def _save(figure: Figure, path: str | os.PathLike) -> str:
 
 
 def plot_dataset_coverage(
-    dataset: ObservationDataset, env_id: str, path: str | os.PathLike, max_points: int = 50_000, seed: int = 0
+    dataset: ObservationDataset, env_id: str, path: str | os.PathLike, max_marks: int = 200, seed: int = 0
 ) -> str:
     """
-    Coverage picture of a dataset: achieved-goal xy over the walls for maze envs, goal-space histograms otherwise.
+    Coverage picture of a dataset: for maze envs, the density of achieved-goal xy over the walls (log colour scale,
+    every state counted) with the start and end of the episodes marked; goal-space histograms otherwise.
 
     :param dataset: The dataset.
     :param env_id: Env id (mazes are drawn from it).
     :param path: PNG file to write.
-    :param max_points: At most this many (randomly chosen) states are drawn in a maze.
-    :param seed: Seed of the subsampling.
+    :param max_marks: Mark the start and end of at most this many (randomly chosen) episodes.
+    :param seed: Seed of that choice.
     :return: The path of the PNG.
     """
     layout = maze_layout(env_id)
     if layout is None:
         return plot_goal_histograms(dataset, env_id, path)
     xy = dataset.achieved_goal[:, :2]
-    if len(xy) > max_points:
-        xy = xy[np.random.default_rng(seed).choice(len(xy), size=max_points, replace=False)]
+    rng = np.random.default_rng(seed)
     figure, ax = _new_figure(_figure_size(layout.maze_map))
-    draw_maze(ax, layout.maze_map, layout.scaling)
-    ax.scatter(xy[:, 0], xy[:, 1], s=1.0, alpha=0.15, color="tab:blue", linewidths=0, rasterized=True)
-    ax.set_title(
-        f"{env_id}: {dataset.n_episodes} episodes, {dataset.n_states} states\n(showing {len(xy)} achieved-goal points)",
-        fontsize=9,
+    bins_per_cell = 8
+    counts, x_edges, y_edges = np.histogram2d(
+        xy[:, 0],
+        xy[:, 1],
+        bins=(layout.n_cols * bins_per_cell, layout.n_rows * bins_per_cell),
+        range=((-layout.x_center, layout.x_center), (-layout.y_center, layout.y_center)),
     )
+    density = np.ma.masked_equal(counts.T, 0)  # unvisited bins stay white
+    image = ax.pcolormesh(x_edges, y_edges, density, cmap="viridis", norm=LogNorm(vmin=1, vmax=max(counts.max(), 2)))
+    figure.colorbar(
+        image,
+        ax=ax,
+        fraction=0.046,
+        pad=0.04,
+        label=f"states per bin ({bins_per_cell} x {bins_per_cell} bins per cell, log scale)",
+    )
+    draw_maze(ax, layout.maze_map, layout.scaling)
+    starts = dataset.episode_starts
+    ends = starts + dataset.episode_lengths - 1
+    shown = rng.choice(len(starts), size=min(len(starts), max_marks), replace=False)
+    start_xy, end_xy = xy[starts[shown]], xy[ends[shown]]
+    # hollow circles: an episode's end often sits on the next one's start
+    ax.scatter(
+        start_xy[:, 0], start_xy[:, 1], s=36, facecolors="none", edgecolors="tab:green", label="episode start", zorder=4
+    )
+    ax.scatter(end_xy[:, 0], end_xy[:, 1], s=12, color="tab:red", marker="x", linewidths=0.8, label="episode end", zorder=4)
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    marks = "" if len(shown) == len(starts) else f"; starts and ends of {len(shown)} random episodes"
+    ax.set_title(f"{env_id}: {dataset.n_episodes} episodes, {dataset.n_states} states{marks}", fontsize=9)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     return _save(figure, path)
+
+
+def goal_dim_names(env_id: str, goal_dim: int) -> list[str]:
+    """
+    Axis names of an env's goal coordinates: the kitchen's task objects, ``x, y, z`` for 3-D goals (a gripper, hand or
+    cube position), ``goal[i]`` otherwise.
+
+    :param env_id: Env id.
+    :param goal_dim: Size of the goal vector.
+    :return: One name per coordinate.
+    """
+    if env_id == KITCHEN_GOAL_ID and len(names := kitchen_goal_names()) == goal_dim:
+        return names
+    return list("xyz") if goal_dim == 3 else [f"goal[{dim}]" for dim in range(goal_dim)]
 
 
 def plot_goal_histograms(dataset: ObservationDataset, env_id: str, path: str | os.PathLike, bins: int = 60) -> str:
@@ -141,6 +181,7 @@ def plot_goal_histograms(dataset: ObservationDataset, env_id: str, path: str | o
             ax.set_aspect("equal")
             figure.colorbar(image, ax=ax, label="log(1 + count)", shrink=0.8)
     else:
+        names = goal_dim_names(env_id, dataset.goal_dim)
         n_cols = min(4, dataset.goal_dim)
         n_rows = -(-dataset.goal_dim // n_cols)
         figure = Figure(figsize=(3 * n_cols, 2.4 * n_rows))
@@ -148,7 +189,8 @@ def plot_goal_histograms(dataset: ObservationDataset, env_id: str, path: str | o
         for dim in range(dataset.goal_dim):
             ax = figure.add_subplot(n_rows, n_cols, dim + 1)
             ax.hist(goals[:, dim], bins=bins, color="tab:blue", log=True)
-            ax.set_title(f"goal[{dim}]", fontsize=8)
+            ax.set_title(names[dim], fontsize=8)
+            ax.set_ylabel("states (log)", fontsize=7)
     figure.suptitle(title, fontsize=10)
     figure.tight_layout()
     return _save(figure, path)

@@ -9,7 +9,7 @@ from sb3_diffsubgoal.viz import draw_maze, plot_dataset_coverage, plot_subgoal_c
 
 
 def test_plots_write_png(tmp_path, umaze_dataset):
-    coverage = plot_dataset_coverage(umaze_dataset, UMAZE, tmp_path / "coverage.png", max_points=1000)
+    coverage = plot_dataset_coverage(umaze_dataset, UMAZE, tmp_path / "coverage.png", max_marks=3)
     xy = umaze_dataset.achieved_goal[:50]
     chain = plot_subgoal_chain(UMAZE, xy, xy + 0.3, np.array([0.5, 0.5]), tmp_path / "sub" / "chain.png", title="t")
     for path in (coverage, chain):

@@ -51,6 +51,21 @@ def goal_slices(tasks: tuple[str, ...]) -> list[slice]:
     return slices
 
 
+def goal_dim_names(tasks: tuple[str, ...] = DEFAULT_TASKS) -> list[str]:
+    """
+    A name for each coordinate of the goal vector: the task's object (``"microwave"``), indexed when it has several
+    joint values (``"kettle[0]"`` ... ``"kettle[6]"``).
+
+    :param tasks: Task names, in goal order.
+    :return: One name per goal coordinate.
+    """
+    names = []
+    for task, part in zip(tasks, goal_slices(tasks), strict=True):
+        size = part.stop - part.start
+        names += [task] if size == 1 else [f"{task}[{index}]" for index in range(size)]
+    return names
+
+
 def achieved_goal_from_observation(observation: np.ndarray, tasks: tuple[str, ...] = DEFAULT_TASKS) -> np.ndarray:
     """
     The achieved goal of FrankaKitchen observations (φ: the tasks' object joint positions, observation noise included).
