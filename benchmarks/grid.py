@@ -33,7 +33,7 @@ from pathlib import Path
 
 import optuna
 from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
-from train import ALGORITHMS, build_parser, rnd_coef
+from train import ALGORITHMS, DIFFSUBGOAL_ALGORITHMS, build_parser, rnd_coef
 
 HERE = Path(__file__).resolve().parent
 
@@ -49,7 +49,7 @@ class Grid:
     """
 
     envs: tuple[str, ...]
-    algos: tuple[str, ...] = ALGORITHMS
+    algos: tuple[str, ...] = ("diffsubgoal", "sac", "sac_her", "sac_her_rnd")
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
 
 
@@ -66,6 +66,8 @@ ENV_SETTINGS = {
 GRIDS = {
     "sawyerreach": Grid(envs=("SawyerReach-v1",)),
     "fetchreach": Grid(envs=("FetchReach-v4",)),
+    # What V and the subgoal policy learned from the agent's own episodes buy, against SAC+HER (30k steps)
+    "no_dataset": Grid(envs=("PointMaze_Medium-v3",), algos=("diffsubgoal_no_dataset", "sac_her"), seeds=(0, 1, 2)),
 }
 
 # train.py arguments that change what a run measures: an existing result file is reused only when they all match
@@ -96,7 +98,7 @@ def cell_arguments(env: str, algo: str, seed: int, results: Path, cell_args: str
 
 def same_settings(planned: argparse.Namespace, result: dict) -> bool:
     """Whether a result file measured what the planned cell would (same budget, nets, data and bonus)."""
-    keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if planned.algo == "diffsubgoal" else ())
+    keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if planned.algo in DIFFSUBGOAL_ALGORITHMS else ())
     done = argparse.Namespace(**result["args"])
     return all(getattr(done, key, None) == getattr(planned, key) for key in keys) and rnd_coef(done) == rnd_coef(planned)
 

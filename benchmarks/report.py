@@ -31,10 +31,17 @@ from pathlib import Path
 
 import numpy as np
 
-LABELS = {"diffsubgoal": "DiffSubgoal", "sac": "SB3 SAC", "sac_her": "SB3 SAC+HER", "sac_her_rnd": "SB3 SAC+HER+RND"}
+LABELS = {
+    "diffsubgoal": "DiffSubgoal",
+    "diffsubgoal_no_dataset": "DiffSubgoal, no dataset",
+    "sac": "SB3 SAC",
+    "sac_her": "SB3 SAC+HER",
+    "sac_her_rnd": "SB3 SAC+HER+RND",
+}
 # What each algorithm learns from besides its own online experience
 INPUTS = {
     "diffsubgoal": "observation-only dataset ({dataset_steps} transitions; no actions, no rewards)",
+    "diffsubgoal_no_dataset": "none (V and subgoal policy from its own episodes)",
     "sac": "none",
     "sac_her": "none",
     "sac_her_rnd": "none",

@@ -39,10 +39,12 @@ from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import cached_dataset_path, load_dataset
 
-ALGORITHMS = ("diffsubgoal", "sac", "sac_her", "sac_her_rnd")
+# diffsubgoal_no_dataset: DiffSubgoal without offline data, V and the subgoal policy learned from its own episodes
+ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "sac", "sac_her", "sac_her_rnd")
+DIFFSUBGOAL_ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset")
 # The RND bonus weight when --rnd-coef is not given: none for DiffSubgoal (its benchmark default), the wrapper's for
 # SAC+HER+RND; the other SAC variants take none.
-DEFAULT_RND_COEF = {"diffsubgoal": 0.0, "sac": 0.0, "sac_her": 0.0, "sac_her_rnd": 0.1}
+DEFAULT_RND_COEF = {"diffsubgoal": 0.0, "diffsubgoal_no_dataset": 0.0, "sac": 0.0, "sac_her": 0.0, "sac_her_rnd": 0.1}
 
 
 def rnd_coef(args: argparse.Namespace) -> float:
@@ -82,11 +84,14 @@ def build_model(args: argparse.Namespace, env):
             replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
             **common,
         )
-    dataset_path = cached_dataset_path(args.env, args.dataset_steps, seed=1000 + args.seed, cache_dir=args.out_dir)
+    dataset = None
+    if args.algo == "diffsubgoal":
+        dataset_path = cached_dataset_path(args.env, args.dataset_steps, seed=1000 + args.seed, cache_dir=args.out_dir)
+        dataset = load_dataset(dataset_path, env=env)
     return DiffSubgoal(
         "MultiInputPolicy",
         env,
-        offline_dataset=load_dataset(dataset_path, env=env),
+        offline_dataset=dataset,
         subgoal_steps=args.subgoal_steps,
         pretrain_steps=args.pretrain_steps,
         pretrain_batch_size=args.batch_size,
@@ -195,7 +200,7 @@ def main() -> None:
 
     train_env = training_env(args, env)
     rnd = train_env.rnd if isinstance(train_env, RNDRewardWrapper) else None
-    algo_class = DiffSubgoal if args.algo == "diffsubgoal" else SAC
+    algo_class = DiffSubgoal if args.algo in DIFFSUBGOAL_ALGORITHMS else SAC
     restored = checkpoint.load(algo_class, train_env, rnd) if args.resume and checkpoint else None
     if restored is not None:
         model, curve, timings = restored
