@@ -21,10 +21,8 @@ runs twice at once.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import os
-import signal
 import subprocess
 import sys
 import warnings
@@ -33,7 +31,7 @@ from pathlib import Path
 
 import optuna
 from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
-from train import ALGORITHMS, DIFFSUBGOAL_ALGORITHMS, build_parser, rnd_coef
+from train import ALGORITHMS, DIFFSUBGOAL_ALGORITHMS, PARENT_PID_VARIABLE, build_parser, rnd_coef
 
 HERE = Path(__file__).resolve().parent
 
@@ -103,11 +101,6 @@ def same_settings(planned: argparse.Namespace, result: dict) -> bool:
     return all(getattr(done, key, None) == getattr(planned, key) for key in keys) and rnd_coef(done) == rnd_coef(planned)
 
 
-def _die_with_parent() -> None:
-    """In the child: get SIGKILL when the worker dies, so that a retried cell never runs twice at once (Linux)."""
-    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-
-
 def run_cell(trial: optuna.Trial, grid: Grid, results: Path, cell_args: str) -> float:
     """Optuna objective: run (or reuse) the trial's cell and return its final success rate."""
     env = trial.suggest_categorical("env", grid.envs)
@@ -124,7 +117,8 @@ def run_cell(trial: optuna.Trial, grid: Grid, results: Path, cell_args: str) -> 
         command = [sys.executable, str(HERE / "train.py"), *arguments]
         trial.set_user_attr("command", " ".join(command))
         with open(log, "a") as handle:
-            done = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
+            environment = {**os.environ, PARENT_PID_VARIABLE: str(os.getpid())}  # the child dies with this worker
+            done = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env=environment)
         if done.returncode != 0:
             raise RuntimeError(f"cell {env} / {algo} / seed {seed} failed with exit code {done.returncode}; see {log}")
     return json.loads(result_file.read_text())["curve"][-1]["success_rate"]

@@ -20,9 +20,11 @@ is saved once per (env, seed, dataset, pretraining) and reused, so runs that dif
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import shutil
+import signal
 import sys
 import time
 from pathlib import Path
@@ -45,6 +47,22 @@ DIFFSUBGOAL_ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset")
 # The RND bonus weight when --rnd-coef is not given: none for DiffSubgoal (its benchmark default), the wrapper's for
 # SAC+HER+RND; the other SAC variants take none.
 DEFAULT_RND_COEF = {"diffsubgoal": 0.0, "diffsubgoal_no_dataset": 0.0, "sac": 0.0, "sac_her": 0.0, "sac_her_rnd": 0.1}
+
+
+PARENT_PID_VARIABLE = "BENCHMARK_PARENT_PID"  # set by grid.py: the worker this run must not outlive
+
+
+def die_with_parent() -> None:
+    """
+    When started by a ``grid.py`` worker, get SIGKILL when the worker dies (Linux ``PR_SET_PDEATHSIG``), so that the
+    cell a dead worker leaves behind, once taken up by another worker, never runs twice at once.
+    """
+    parent = os.environ.get(PARENT_PID_VARIABLE)
+    if parent is None or not sys.platform.startswith("linux"):
+        return
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
+    if os.getppid() != int(parent):  # the worker died before the line above took effect
+        sys.exit(f"the grid worker {parent} is gone; not starting this cell")
 
 
 def rnd_coef(args: argparse.Namespace) -> float:
@@ -188,6 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main() -> None:
     args = build_parser().parse_args()
+    die_with_parent()
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)  # before the run: the code that runs
     os.makedirs(args.out_dir, exist_ok=True)
