@@ -170,15 +170,19 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     reference = curve_matrix(algos["sac_her"]) if "sac_her" in algos else None
+    planned_seeds = sorted({run["seed"] for runs in algos.values() for run in runs})  # a cell not run is listed
     for algo, runs in sorted(algos.items(), key=lambda item: label_order(item[0])):
         steps, success = curve_matrix(runs)
+        missing = sorted(set(planned_seeds) - {run["seed"] for run in runs})
+        seeds = f"{len(runs)}" + (f" (seed {', '.join(map(str, missing))} missing)" if missing else "")
         cells = []
         for index, step in enumerate(steps):
             mean, half_width = mean_and_ci(success[:, index])
-            cells.append(f"{_steps(int(step))}: {mean:.2f} ± {half_width:.2f}")
+            interval = f" ± {half_width:.2f}" if len(runs) > 1 else ""  # no interval from one seed
+            cells.append(f"{_steps(int(step))}: {mean:.2f}{interval}")
         to = {}
         for threshold in (0.5, 0.8):
-            ratio = ratio_to_reference(steps, success, reference, threshold) if reference and algo != "sac_her" else "1"
+            ratio = ratio_to_reference(steps, success, reference, threshold) if reference and algo != "sac_her" else "ref."
             to[threshold] = (
                 f"{steps_to(steps, success, threshold)} ({ratio})" if reference else steps_to(steps, success, threshold)
             )
@@ -186,7 +190,7 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
         pretrain = np.mean([run["pretrain_seconds"] for run in runs])
         inputs = INPUTS.get(algo, "?").format(**runs[0]["args"])
         lines.append(
-            f"| {LABELS.get(algo, algo)} | {len(runs)} | {'; '.join(cells)} | {to[0.5]} | {to[0.8]} | {per_step:.1f} |"
+            f"| {LABELS.get(algo, algo)} | {seeds} | {'; '.join(cells)} | {to[0.5]} | {to[0.8]} | {per_step:.1f} |"
             f" {pretrain:.0f} | {inputs} |"
         )
     return "\n".join(lines)
