@@ -8,14 +8,17 @@ a cell nobody has started, runs it as a child process (``train.py --checkpoint-d
 final success rate. The storage's heartbeat marks the cell of a worker that died (SIGKILL, lost machine, session
 end) as failed once it has been silent for ``--grace-period`` seconds, and ``RetryHeartbeatStaleTrialCallback``
 puts it back in the queue; the next worker resumes it from its newest complete checkpoint. A cell whose result file
-already exists with the same settings is reported without running again (its trial says ``reused``).
+already exists with the same settings is reported without running again (its trial says ``reused``). A cell that
+fails with an error is reported, the worker goes on, and the next ``work`` start puts it back in the queue. A worker
+stops when every cell is done or being run by another live worker.
 
     python benchmarks/grid.py work --grid sawyerreach       # in as many processes / machines as you like
     python benchmarks/grid.py status --grid sawyerreach     # done / running / waiting / not started, per cell
 
+Each grid keeps its result files, checkpoints, logs and (by default) its SQLite storage in ``results/<study>``.
 Several machines share a grid through one database URL (``--storage postgresql://...``) and a shared ``--results``
-folder (the checkpoints live there). A child process is killed with its worker (Linux), so a retried cell never
-runs twice at once.
+folder (the checkpoints live there). A cell's process dies with its worker (Linux) and holds a lock on its
+checkpoints, so a cell never runs twice at once.
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ from pathlib import Path
 
 import optuna
 from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
-from train import ALGORITHMS, DIFFSUBGOAL_ALGORITHMS, PARENT_PID_VARIABLE, build_parser, rnd_coef
+from optuna.trial import TrialState
+from train import ALGORITHMS, PARENT_PID_VARIABLE, build_parser, settings
 
 HERE = Path(__file__).resolve().parent
 
@@ -44,11 +48,13 @@ class Grid:
     :param envs: Env ids; each must have an entry in ``ENV_SETTINGS``
     :param algos: ``train.py`` algorithms
     :param seeds: Seeds
+    :param cell_args: ``train.py`` arguments of every cell, after (so over) its env's ``ENV_SETTINGS``
     """
 
     envs: tuple[str, ...]
     algos: tuple[str, ...] = ("diffsubgoal", "sac", "sac_her", "sac_her_rnd")
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    cell_args: str = ""
 
 
 # train.py arguments per env (budget, evaluation period, DiffSubgoal's data and pretraining); the rest are
@@ -64,24 +70,14 @@ ENV_SETTINGS = {
 GRIDS = {
     "sawyerreach": Grid(envs=("SawyerReach-v1",)),
     "fetchreach": Grid(envs=("FetchReach-v4",)),
-    # What V and the subgoal policy learned from the agent's own episodes buy, against SAC+HER (30k steps)
-    "no_dataset": Grid(envs=("PointMaze_Medium-v3",), algos=("diffsubgoal_no_dataset", "sac_her"), seeds=(0, 1, 2)),
+    # What V and the subgoal policy learned from the agent's own episodes buy, against SAC+HER
+    "no_dataset": Grid(
+        envs=("PointMaze_Medium-v3",),
+        algos=("diffsubgoal_no_dataset", "sac_her"),
+        seeds=(0, 1, 2),
+        cell_args="--steps 30000 --eval-freq 10000",
+    ),
 }
-
-# train.py arguments that change what a run measures: an existing result file is reused only when they all match
-MEASURED_ARGS = (
-    "env",
-    "algo",
-    "seed",
-    "steps",
-    "eval_freq",
-    "eval_episodes",
-    "net_width",
-    "net_depth",
-    "batch_size",
-    "learning_starts",
-)
-DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal")
 
 
 def cell_arguments(env: str, algo: str, seed: int, results: Path, cell_args: str) -> list[str]:
@@ -95,18 +91,28 @@ def cell_arguments(env: str, algo: str, seed: int, results: Path, cell_args: str
 
 
 def same_settings(planned: argparse.Namespace, result: dict) -> bool:
-    """Whether a result file measured what the planned cell would (same budget, nets, data and bonus)."""
-    keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if planned.algo in DIFFSUBGOAL_ALGORITHMS else ())
+    """Whether a result file measured what the planned cell would: same settings and the same step budget."""
     done = argparse.Namespace(**result["args"])
-    return all(getattr(done, key, None) == getattr(planned, key) for key in keys) and rnd_coef(done) == rnd_coef(planned)
+    return settings(done) == settings(planned) and done.steps == planned.steps
 
 
 def run_cell(trial: optuna.Trial, grid: Grid, results: Path, cell_args: str) -> float:
-    """Optuna objective: run (or reuse) the trial's cell and return its final success rate."""
+    """
+    Optuna objective: run (or reuse) the trial's cell and return its final success rate. When the sampler hands out a
+    cell that another live trial is running (it does once no cell is left unstarted), this worker stops instead.
+    """
     env = trial.suggest_categorical("env", grid.envs)
     algo = trial.suggest_categorical("algo", grid.algos)
     seed = trial.suggest_categorical("seed", grid.seeds)
-    arguments = cell_arguments(env, algo, seed, results, cell_args)
+    running = [
+        other.number
+        for other in trial.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+        if other.number != trial.number and other.params == trial.params
+    ]
+    if running:
+        trial.study.stop()
+        raise optuna.TrialPruned(f"cell {env} / {algo} / seed {seed} is running in trial {running[0]}; nothing left to start")
+    arguments = cell_arguments(env, algo, seed, results, f"{grid.cell_args} {cell_args}")
     planned = build_parser().parse_args(arguments)
     result_file = results / f"{env}_{algo}_seed{seed}{planned.tag}.json"
     if result_file.exists() and same_settings(planned, json.loads(result_file.read_text())):
@@ -135,6 +141,23 @@ def open_study(name: str, grid: Grid, storage_url: str, heartbeat_interval: int,
     return optuna.create_study(study_name=name, storage=storage, sampler=sampler, direction="maximize", load_if_exists=True)
 
 
+def requeue_failed_cells(study: optuna.Study) -> list[tuple]:
+    """
+    Put back in the queue every cell whose newest trial failed with an error (a stale heartbeat is retried by the
+    storage already), so that a fixed bug or a freed resource lets the grid finish.
+
+    :return: The cells put back.
+    """
+    newest: dict[tuple, optuna.trial.FrozenTrial] = {}
+    for trial in sorted(study.get_trials(deepcopy=False), key=lambda trial: trial.number):
+        if {"env", "algo", "seed"} <= trial.params.keys():
+            newest[(trial.params["env"], trial.params["algo"], trial.params["seed"])] = trial
+    failed = [cell for cell, trial in newest.items() if trial.state == TrialState.FAIL]
+    for env, algo, seed in failed:
+        study.enqueue_trial({"env": env, "algo": algo, "seed": seed})
+    return failed
+
+
 def cell_states(study: optuna.Study) -> dict[tuple, str]:
     """The newest state of every cell that has a trial: ``{(env, algo, seed): "complete" | "running" | ...}``."""
     states = {}
@@ -153,7 +176,7 @@ def main() -> None:
     parser.add_argument("--algos", nargs="+", choices=ALGORITHMS)
     parser.add_argument("--seeds", nargs="+", type=int)
     parser.add_argument("--study", default=None, help="study name (default: the grid's name)")
-    parser.add_argument("--results", default=str(HERE / "results"), help="result files, checkpoints and logs")
+    parser.add_argument("--results", default=None, help="result files, checkpoints, logs (default: results/<study>)")
     parser.add_argument("--storage", default=None, help="Optuna RDB URL (default: sqlite file grid.db in --results)")
     parser.add_argument("--cell-args", default="", help="extra train.py arguments for every cell (override the env's)")
     parser.add_argument("--heartbeat-interval", type=int, default=60, help="seconds between a worker's heartbeats")
@@ -164,18 +187,22 @@ def main() -> None:
         envs=tuple(args.envs or grid.envs),
         algos=tuple(args.algos or grid.algos),
         seeds=tuple(args.seeds if args.seeds is not None else grid.seeds),
+        cell_args=grid.cell_args,
     )
     if not grid.envs:
         parser.error("give --grid or --envs")
     name = args.study or args.grid or "_".join(grid.envs)
-    results = Path(args.results).resolve()
+    results = Path(args.results or HERE / "results" / name).resolve()
     results.mkdir(parents=True, exist_ok=True)
     storage = args.storage or f"sqlite:///{results / 'grid.db'}"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # the heartbeat's
     study = open_study(name, grid, storage, args.heartbeat_interval, args.grace_period)
     if args.command == "work":
-        study.optimize(lambda trial: run_cell(trial, grid, results, args.cell_args))
+        for cell in requeue_failed_cells(study):
+            print(f"queued again after a failure: {cell}")
+        # A failed cell is reported and left for the next worker start; the others go on
+        study.optimize(lambda trial: run_cell(trial, grid, results, args.cell_args), catch=(RuntimeError,))
     states = cell_states(study)
     for env in grid.envs:
         for algo in grid.algos:

@@ -132,8 +132,13 @@ def mean_and_ci(values: np.ndarray) -> tuple[float, float]:
 
 def steps_to(steps: np.ndarray, success: np.ndarray, threshold: float) -> str:
     """First evaluation at which the seed-mean success reaches ``threshold``, or "> budget"."""
-    reached = np.flatnonzero(success.mean(axis=0) >= threshold)
+    reached = np.flatnonzero(reaches(success, threshold))
     return _steps(int(steps[reached[0]])) if len(reached) else f"> {_steps(int(steps[-1]))}"
+
+
+def reaches(success: np.ndarray, threshold: float) -> np.ndarray:
+    """Per evaluation, whether the seed-mean success is >= threshold (0.8 from (0.4 + 1 + 1) / 3 counts: no float miss)."""
+    return success.mean(axis=0) >= threshold - 1e-9
 
 
 def ratio_to_reference(
@@ -145,7 +150,7 @@ def ratio_to_reference(
     """
 
     def first(steps: np.ndarray, success: np.ndarray) -> int | None:
-        reached = np.flatnonzero(success.mean(axis=0) >= threshold)
+        reached = np.flatnonzero(reaches(success, threshold))
         return int(steps[reached[0]]) if len(reached) else None
 
     ours, theirs = first(steps, success), first(*reference)

@@ -1,7 +1,8 @@
 """
 Train one (env, algorithm, seed) cell of the benchmark and record the evaluation success rate along training.
 
-Algorithms: ``diffsubgoal``; SB3 SAC without HER (``sac``, the env's sparse reward only), with HER (``sac_her``) and
+Algorithms: ``diffsubgoal``, ``diffsubgoal_no_dataset`` (no offline data: V and the subgoal policy learn from the
+agent's own episodes); SB3 SAC without HER (``sac``, the env's sparse reward only), with HER (``sac_her``) and
 with HER and the package's RND bonus (``sac_her_rnd``: ``RNDRewardWrapper`` around the training env; HER's relabelled
 transitions get the env's reward without the bonus, see its docstring). Every algorithm gets the same env, networks,
 batch size, learning starts, seed and step budget. Envs: PointMaze by default; any env with a dataset generator.
@@ -9,10 +10,14 @@ One run per call (``benchmarks/grid.py`` runs a grid of them); ``benchmarks/repo
 benchmark.md's tables from the JSON files. Every evaluation uses the same episodes (the eval env is reset with seed
 ``10_000 + seed`` before each one).
 
-With ``--checkpoint-dir`` a run saves its model, replay buffer and curve after every evaluation, and ``--resume``
-continues a stopped run from its newest complete checkpoint. With ``--pretrained-dir`` DiffSubgoal's offline phase
-is saved once per (env, seed, dataset, pretraining) and reused, so runs that differ only online (e.g.
-``--guidance-goal``) start from the same V and subgoal policy.
+With ``--checkpoint-dir`` a run saves its model, replay buffer (and RND state) and curve after every evaluation, and
+``--resume`` continues a stopped run from its newest complete checkpoint, into the same result file, which lists the
+steps it was resumed at. A resumed run is not the same random sequence as an uninterrupted one (SB3's ``load``
+reseeds, and the unfinished episode is dropped). A larger ``--steps`` extends a finished run; a checkpoint made with
+other settings is refused, and a lock file keeps a second process off a cell that is running. With
+``--pretrained-dir`` DiffSubgoal's offline phase is saved once per (env, seed, dataset, pretraining) and reused, so
+runs that differ only online (e.g. ``--guidance-goal``) start from the same V and subgoal policy (their
+``pretrain_seconds`` then only count the loading).
 
     python benchmarks/train.py --algo diffsubgoal --env PointMaze_UMaze-v3 --steps 30000 --seed 0
 """
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import fcntl
 import json
 import os
 import shutil
@@ -68,6 +74,19 @@ def die_with_parent() -> None:
 def rnd_coef(args: argparse.Namespace) -> float:
     """The RND bonus weight of this run (``--rnd-coef`` or the algorithm's default)."""
     return DEFAULT_RND_COEF[args.algo] if args.rnd_coef is None else args.rnd_coef
+
+
+# Arguments that change what a run measures (the step budget aside): a checkpoint or result file of other values
+# measured something else
+MEASURED_ARGS = ("env", "algo", "seed", "eval_freq", "eval_episodes", "net_width", "net_depth", "batch_size",
+                 "learning_starts", "tag")  # fmt: skip
+DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal")
+
+
+def settings(args: argparse.Namespace) -> dict:
+    """What this run measures, the budget aside: the measured arguments and the effective RND weight."""
+    keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if args.algo in DIFFSUBGOAL_ALGORITHMS else ())
+    return {**{key: getattr(args, key, None) for key in keys}, "rnd_coef": rnd_coef(args)}
 
 
 def training_env(args: argparse.Namespace, env):
@@ -146,6 +165,18 @@ class Checkpoint:
         self.staging = self.folder.with_name(self.folder.name + ".partial")
         self.previous = self.folder.with_name(self.folder.name + ".old")
 
+    def lock(self) -> None:
+        """
+        Hold an exclusive lock on this run's checkpoints until the process ends; exit at once if another process
+        holds it (the same cell started twice: two writers would mix their files).
+        """
+        self.folder.parent.mkdir(parents=True, exist_ok=True)
+        self._lock_file = open(self.folder.with_name(self.folder.name + ".lock"), "w")  # held until the process ends
+        try:
+            fcntl.flock(self._lock_file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            sys.exit(f"{self.folder}: another process is running this cell; not starting a second one")
+
     def save(self, model, curve: list[dict], timings: dict, rnd: RND | None = None) -> None:
         shutil.rmtree(self.staging, ignore_errors=True)  # what a killed save left
         if self.folder.exists():
@@ -175,6 +206,19 @@ class Checkpoint:
             rnd.optimizer.load_state_dict(saved["optimizer"])
         curve = state.pop("curve")
         return model, curve, state
+
+    def check_settings(self, expected: dict, steps: int) -> None:
+        """Refuse to resume a checkpoint made with other settings, or past this run's budget."""
+        folder = self.folder if self.folder.exists() else self.previous
+        if not (folder / "state.json").exists():
+            return
+        state = json.loads((folder / "state.json").read_text())
+        saved = state.get("settings")
+        if saved is not None and saved != expected:
+            differ = {key: (saved.get(key), value) for key, value in expected.items() if saved.get(key) != value}
+            sys.exit(f"{folder} was made with other settings (saved, now): {differ}; use another --checkpoint-dir")
+        if state["curve"] and state["curve"][-1]["steps"] > steps:
+            sys.exit(f"{folder} is at {state['curve'][-1]['steps']} steps, past --steps {steps}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -220,6 +264,10 @@ def main() -> None:
     train_env = training_env(args, env)
     rnd = train_env.rnd if isinstance(train_env, RNDRewardWrapper) else None
     algo_class = DiffSubgoal if args.algo in DIFFSUBGOAL_ALGORITHMS else SAC
+    if checkpoint is not None:
+        checkpoint.lock()
+        if args.resume:
+            checkpoint.check_settings(settings(args), args.steps)
     restored = checkpoint.load(algo_class, train_env, rnd) if args.resume and checkpoint else None
     if restored is not None:
         model, curve, timings = restored
@@ -248,7 +296,12 @@ def main() -> None:
         success_rate = evaluate_success(model, eval_env, args.eval_episodes)
         curve.append({"steps": done_steps, "success_rate": success_rate, "train_seconds": train_seconds})
         print(json.dumps({"algo": args.algo, "env": args.env, "seed": args.seed, **curve[-1]}), flush=True)
-        timings = {"pretrain_seconds": pretrain_seconds, "train_seconds": train_seconds, "resumed_at": resumed_at}
+        timings = {
+            "pretrain_seconds": pretrain_seconds,
+            "train_seconds": train_seconds,
+            "resumed_at": resumed_at,
+            "settings": settings(args),
+        }
         if checkpoint is not None:
             checkpoint.save(model, curve, timings, rnd)
 

@@ -177,9 +177,11 @@ def plot_curves(args: argparse.Namespace) -> None:
         raise ValueError(f"got {len(args.label)} --label for {len(args.runs)} runs: give one per run or none")
     grouped: dict[str, list] = {}
     for index, path in enumerate(args.runs):
-        for label, runs in find_runs(path).items():
-            curves = [load_success_curve(run, window=args.window) for run in runs]
-            grouped.setdefault(args.label[index] if args.label else label, []).extend(curves)
+        found = find_runs(path)
+        for label, runs in found.items():
+            if args.label:  # a folder of several envs keeps them apart under the given label
+                label = args.label[index] if len(found) == 1 else f"{args.label[index]} {label}"
+            grouped.setdefault(label, []).extend(load_success_curve(run, window=args.window) for run in runs)
     print(f"learning curves: {plot_learning_curves(grouped, args.output, title=args.title)}")
 
 

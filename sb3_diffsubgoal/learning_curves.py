@@ -104,18 +104,20 @@ def load_monitor_file(path: Path):
 
 def mean_curve(curves: Sequence[SuccessCurve], n_points: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    Mean over runs and the half-width of its 95 % Student-t interval (0 for one run), at the evaluation steps the
-    runs share (``evaluations.npz``) or on ``n_points`` steps up to the shortest run (rolling training means).
+    Mean over runs and the half-width of its 95 % Student-t interval (0 for one run), at the evaluation steps when
+    every run evaluated at the same steps (``evaluations.npz``), else on ``n_points`` steps where all runs have data
+    (rolling training means, or evaluations at other steps), each run linearly interpolated.
 
     :return: ``(steps, mean, half_width)``
     """
     from scipy import stats
 
-    if all(curve.kind == "evaluation" for curve in curves):
-        length = min(len(curve.steps) for curve in curves)
+    length = min(len(curve.steps) for curve in curves)
+    same_steps = all(np.array_equal(curve.steps[:length], curves[0].steps[:length]) for curve in curves)
+    if all(curve.kind == "evaluation" for curve in curves) and same_steps:
         steps = curves[0].steps[:length]
         values = np.array([curve.success[:length] for curve in curves])
-    else:
+    else:  # rolling training means, or evaluations at other steps: interpolated where all runs have data
         start = max(curve.steps[0] for curve in curves)
         steps = np.linspace(start, min(curve.steps[-1] for curve in curves), n_points)
         values = np.array([np.interp(steps, curve.steps, curve.success) for curve in curves])

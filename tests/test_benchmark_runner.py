@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import optuna
 import pytest
 import torch as th
 
@@ -39,12 +40,13 @@ def _wait_for(predicate, timeout: float, what: str) -> None:
 
 
 def _checkpoint_steps(folder: Path) -> int:
-    """Steps of the newest complete checkpoint in ``folder`` (0 when there is none yet)."""
-    state = folder / "state.json"
-    try:
-        return json.loads(state.read_text())["curve"][-1]["steps"]
-    except (FileNotFoundError, json.JSONDecodeError):
-        return 0
+    """Steps of the newest complete checkpoint in ``folder`` or, during its swap, ``folder.old`` (0 when none yet)."""
+    for candidate in (folder, folder.with_name(folder.name + ".old")):
+        try:
+            return json.loads((candidate / "state.json").read_text())["curve"][-1]["steps"]
+        except (FileNotFoundError, json.JSONDecodeError):
+            continue
+    return 0
 
 
 def _processes_mentioning(text: str) -> list[int]:
@@ -84,6 +86,31 @@ def test_train_resumes_after_sigkill(tmp_path: Path) -> None:
     rnd_state = th.load(checkpoint / "rnd.pt")["module"]
     assert rnd_state["input_count"].item() == pytest.approx(1200, abs=1)
 
+    # A checkpoint is never resumed with other settings, nor past its budget; a longer budget extends the run
+    other = subprocess.run([*command, "--net-width", "32"], env=_environment(), capture_output=True, text=True, timeout=120)
+    assert other.returncode != 0 and "was made with other settings (saved, now): {'net_width': (16, 32)}" in other.stderr
+    shorter = subprocess.run([*command, "--steps", "800"], env=_environment(), capture_output=True, text=True, timeout=120)
+    assert shorter.returncode != 0 and "is at 1200 steps, past --steps 800" in shorter.stderr
+    longer = subprocess.run([*command, "--steps", "1600"], env=_environment(), capture_output=True, text=True, timeout=300)
+    assert longer.returncode == 0, longer.stderr[-2000:]
+    result = json.loads((tmp_path / "PointMaze_UMaze-v3_sac_her_rnd_seed0.json").read_text())
+    assert [point["steps"] for point in result["curve"]] == [400, 800, 1200, 1600]
+    assert result["resumed_at"] == [killed_at, 1200]
+
+
+def test_a_running_cell_is_not_started_twice(tmp_path: Path) -> None:
+    command = [sys.executable, str(TRAIN), "--algo", "sac", "--env", "PointMaze_UMaze-v3", *TINY.split()]
+    command += ["--out-dir", str(tmp_path), "--checkpoint-dir", str(tmp_path / "checkpoints"), "--resume"]
+    first = subprocess.Popen(command, env=_environment(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        lock = tmp_path / "checkpoints" / "PointMaze_UMaze-v3_sac_seed0.lock"
+        _wait_for(lock.exists, 60, "the first run's lock")
+        second = subprocess.run(command, env=_environment(), capture_output=True, text=True, timeout=120)
+    finally:
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+    assert second.returncode != 0 and "another process is running this cell" in second.stderr
+
 
 def test_grid_takes_up_a_killed_workers_cell(tmp_path: Path) -> None:
     grid = [sys.executable, str(GRID), "work", "--envs", "PointMaze_UMaze-v3", "--algos", "sac", "sac_her"]
@@ -104,6 +131,10 @@ def test_grid_takes_up_a_killed_workers_cell(tmp_path: Path) -> None:
 
     second = subprocess.run(grid, env=_environment(), capture_output=True, text=True, timeout=300)
     assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-2000:]
+    # The heartbeat did it: the killed trial is failed and its retry names it
+    trials = optuna.load_study(study_name="PointMaze_UMaze-v3", storage=f"sqlite:///{tmp_path / 'grid.db'}").trials
+    killed_trial = next(trial for trial in trials if trial.state == optuna.trial.TrialState.FAIL)
+    assert any(trial.system_attrs.get("failed_trial") == killed_trial.number for trial in trials)
     assert "PointMaze_UMaze-v3       sac          seed 0: complete" in second.stdout
     assert "PointMaze_UMaze-v3       sac_her      seed 0: complete" in second.stdout
     for algo in ("sac", "sac_her"):

@@ -8,6 +8,7 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
@@ -162,3 +163,17 @@ def test_other_result_files_get_their_tables_and_markers_are_checked(tmp_path):
     assert "| ratio | 1.65x | |" in text and "old" not in text
     assert any("table:nothing has no result files" in problem for problem in problems)
     assert any("table quickstart" in problem for problem in problems)
+
+
+def test_steps_to_and_ratio_follow_the_protocol():
+    steps = np.array([1000, 2000, 3000])
+    # (0.4 + 1 + 1) / 3 is 0.7999999999999999 in floats: it still reaches 80 %
+    ours = np.array([[0.0, 0.4, 1.0], [0.2, 1.0, 1.0], [0.1, 1.0, 1.0]])
+    never = np.zeros((3, 3))
+    late = np.array([[0.0, 0.0, 0.9]] * 3)
+    assert report.steps_to(steps, ours, 0.8) == "2k"
+    assert report.steps_to(steps, never, 0.8) == "> 3k"
+    assert report.ratio_to_reference(steps, ours, (steps, late), 0.8) == f"{2000 / 3000:.2f}"
+    assert report.ratio_to_reference(steps, ours, (steps, never), 0.8) == f"< {2000 / 3000:.2f}"  # < ours / budget
+    assert report.ratio_to_reference(steps, never, (steps, late), 0.8) == "> 1.00"
+    assert report.ratio_to_reference(steps, never, (steps, never), 0.8) == "n/a"

@@ -152,6 +152,11 @@ def test_mean_curve_and_its_interval():
     np.testing.assert_allclose(mean, [0.1, 0.6])
     np.testing.assert_allclose(half_width, 12.7062047 * np.std([0.0, 0.2], ddof=1) / np.sqrt(2), rtol=1e-6)
     assert np.all(mean_curve([first])[2] == 0)
+    # Evaluations at other steps are interpolated where both runs have data, not averaged index by index
+    shifted = SuccessCurve(np.array([2, 4]), np.array([0.5, 1.0]), "c", "evaluation")
+    steps, mean, _ = mean_curve([first, shifted], n_points=3)
+    np.testing.assert_allclose(steps, [2, 2.5, 3])
+    np.testing.assert_allclose(mean, [0.5, (0.75 + 0.625) / 2, (1.0 + 0.75) / 2])
 
 
 def test_plot_curves_command(tmp_path, zoo_logs, capsys):
