@@ -45,16 +45,17 @@ def check_hyperparameters(model: Any) -> None:
         raise ValueError(f"goal_threshold must be > 0 or None, got {model.goal_threshold!r}")
 
 
-def check_goal_space(space: spaces.Space) -> None:
+def check_goal_space(space: spaces.Space, algorithm: str = "DiffSubgoal") -> None:
     """
-    DiffSubgoal needs a goal env: Dict observations with ``observation``, ``achieved_goal`` and ``desired_goal``,
+    The algorithm needs a goal env: Dict observations with ``observation``, ``achieved_goal`` and ``desired_goal``,
     the two goals of one shape.
 
     :param space: Observation space of the env
+    :param algorithm: Name of the algorithm, for the message
     """
     if not isinstance(space, spaces.Dict) or not set(GOAL_KEYS) <= set(space.spaces):
         raise ValueError(
-            "DiffSubgoal needs a goal env: Dict observations with keys 'observation', 'achieved_goal' and "
+            f"{algorithm} needs a goal env: Dict observations with keys 'observation', 'achieved_goal' and "
             f"'desired_goal', got {space}"
         )
     if space["achieved_goal"].shape != space["desired_goal"].shape:

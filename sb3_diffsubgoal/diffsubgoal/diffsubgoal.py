@@ -20,6 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv, is_vecenv_wrapped
 
 from sb3_diffsubgoal.common.atomic import AtomicSaves
 from sb3_diffsubgoal.common.buffers import DiffSubgoalHerReplayBuffer
+from sb3_diffsubgoal.common.deferred_buffer import ReplayBufferOnLearn
 from sb3_diffsubgoal.common.guards import check_finite_parameters
 from sb3_diffsubgoal.common.metrics import TrainingMetrics
 from sb3_diffsubgoal.common.rnd import RND
@@ -55,7 +56,7 @@ PAPER_SIZES: dict[str, Any] = {
 CONTINUING_BY_DEFAULT = ("PointMaze", "AntMaze")
 
 
-class DiffSubgoal(AtomicSaves, GuidedSAC):
+class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
     """
     Goal-reaching policy learning from non-expert, action-free observations with diffusion subgoal guidance
     (Huang et al., CoRL 2024, https://arxiv.org/abs/2409.03996).
@@ -317,13 +318,7 @@ class DiffSubgoal(AtomicSaves, GuidedSAC):
         return getattr(spec, "id", None)
 
     def _setup_model(self) -> None:
-        # A model loaded without env (predict only) gets its replay buffer when an env is set and learn() starts.
-        defer_buffer = self.env is None and self.replay_buffer is None
-        if defer_buffer:
-            self.replay_buffer = ReplayBuffer.__new__(ReplayBuffer)  # type: ignore[assignment]  # placeholder: the base class builds none
-        super()._setup_model()
-        if defer_buffer:
-            self.replay_buffer = None  # type: ignore[assignment]
+        super()._setup_model()  # without env (a loaded model), the replay buffer waits for learn (ReplayBufferOnLearn)
 
         space = self.observation_space
         assert isinstance(space, spaces.Dict)
@@ -364,20 +359,6 @@ class DiffSubgoal(AtomicSaves, GuidedSAC):
         super()._create_aliases()
         self.guidance_critic = self.policy.guidance_critic
 
-    def _make_replay_buffer(self) -> None:
-        assert self.env is not None, "DiffSubgoal needs an env to train: pass env= to load() or call set_env()"
-        assert self.replay_buffer_class is not None
-        self.replay_buffer = self.replay_buffer_class(  # type: ignore[assignment, call-arg]
-            self.buffer_size,
-            self.observation_space,
-            self.action_space,
-            env=self.env,
-            device=self.device,
-            n_envs=self.n_envs,
-            optimize_memory_usage=self.optimize_memory_usage,
-            **self.replay_buffer_kwargs,
-        )
-
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
         vec_env = SAC._wrap_env(env, verbose, monitor_wrapper)
@@ -403,8 +384,6 @@ class DiffSubgoal(AtomicSaves, GuidedSAC):
                 "DiffSubgoal does not support VecNormalize: subgoals from raw offline data cannot be put in normalised "
                 "goal slots. V and the subgoal policy keep their own input statistics; remove VecNormalize."
             )
-        if self.replay_buffer is None:
-            self._make_replay_buffer()
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         self._rollout_state = None
         has_offline_data = False
