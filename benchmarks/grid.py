@@ -70,6 +70,8 @@ ENV_SETTINGS = {
 GRIDS = {
     "sawyerreach": Grid(envs=("SawyerReach-v1",)),
     "fetchreach": Grid(envs=("FetchReach-v4",)),
+    # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
+    "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
     # What V and the subgoal policy learned from the agent's own episodes buy, against SAC+HER
     "no_dataset": Grid(
         envs=("PointMaze_Medium-v3",),

@@ -34,6 +34,7 @@ import numpy as np
 LABELS = {
     "diffsubgoal": "DiffSubgoal",
     "diffsubgoal_no_dataset": "DiffSubgoal, no dataset",
+    "gcsl": "GCSL",
     "sac": "SB3 SAC",
     "sac_her": "SB3 SAC+HER",
     "sac_her_rnd": "SB3 SAC+HER+RND",
@@ -42,6 +43,7 @@ LABELS = {
 INPUTS = {
     "diffsubgoal": "observation-only dataset ({dataset_steps} transitions; no actions, no rewards)",
     "diffsubgoal_no_dataset": "none (V and subgoal policy from its own episodes)",
+    "gcsl": "none",
     "sac": "none",
     "sac_her": "none",
     "sac_her_rnd": "none",
@@ -416,7 +418,7 @@ STUDIES = {"guidance_goal": ("guidance_goal", "guidance_goal")}
 
 
 # Side-by-side comparisons of algorithms, one table and figure per env: section prefix -> results subfolder
-COMPARISONS = {"paper_envs": "paper_envs"}
+COMPARISONS = {"paper_envs": "paper_envs", "no_dataset": "no_dataset"}
 
 # Re-runs of committed runs with newer code: section name -> results subfolder
 RERUNS = {"learning_unchanged": "unchanged"}

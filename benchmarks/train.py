@@ -2,10 +2,11 @@
 Train one (env, algorithm, seed) cell of the benchmark and record the evaluation success rate along training.
 
 Algorithms: ``diffsubgoal``, ``diffsubgoal_no_dataset`` (no offline data: V and the subgoal policy learn from the
-agent's own episodes); SB3 SAC without HER (``sac``, the env's sparse reward only), with HER (``sac_her``) and
-with HER and the package's RND bonus (``sac_her_rnd``: ``RNDRewardWrapper`` around the training env; HER's relabelled
-transitions get the env's reward without the bonus, see its docstring). Every algorithm gets the same env, networks,
-batch size, learning starts, seed and step budget. Envs: PointMaze by default; any env with a dataset generator.
+agent's own episodes), ``gcsl`` (the package's GCSL, with its own learning rate 1e-3); SB3 SAC without HER (``sac``,
+the env's sparse reward only), with HER (``sac_her``) and with HER and the package's RND bonus (``sac_her_rnd``:
+``RNDRewardWrapper`` around the training env; HER's relabelled transitions get the env's reward without the bonus,
+see its docstring). Every algorithm gets the same env, networks, batch size, learning starts, seed and step budget.
+Envs: PointMaze by default; any env with a dataset generator.
 One run per call (``benchmarks/grid.py`` runs a grid of them); ``benchmarks/report.py --write`` generates
 benchmark.md's tables from the JSON files. Every evaluation uses the same episodes (the eval env is reset with seed
 ``10_000 + seed`` before each one).
@@ -41,18 +42,18 @@ from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_diffsubgoal import DiffSubgoal
+from sb3_diffsubgoal import GCSL, DiffSubgoal
 from sb3_diffsubgoal.common.evaluation import evaluate_success
 from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import cached_dataset_path, load_dataset
 
 # diffsubgoal_no_dataset: DiffSubgoal without offline data, V and the subgoal policy learned from its own episodes
-ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "sac", "sac_her", "sac_her_rnd")
+ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "gcsl", "sac", "sac_her", "sac_her_rnd")
 DIFFSUBGOAL_ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset")
 # The RND bonus weight when --rnd-coef is not given: none for DiffSubgoal (its benchmark default), the wrapper's for
 # SAC+HER+RND; the other SAC variants take none.
-DEFAULT_RND_COEF = {"diffsubgoal": 0.0, "diffsubgoal_no_dataset": 0.0, "sac": 0.0, "sac_her": 0.0, "sac_her_rnd": 0.1}
+DEFAULT_RND_COEF = {"sac_her_rnd": 0.1}
 
 
 PARENT_PID_VARIABLE = "BENCHMARK_PARENT_PID"  # set by grid.py: the worker this run must not outlive
@@ -73,7 +74,7 @@ def die_with_parent() -> None:
 
 def rnd_coef(args: argparse.Namespace) -> float:
     """The RND bonus weight of this run (``--rnd-coef`` or the algorithm's default)."""
-    return DEFAULT_RND_COEF[args.algo] if args.rnd_coef is None else args.rnd_coef
+    return DEFAULT_RND_COEF.get(args.algo, 0.0) if args.rnd_coef is None else args.rnd_coef
 
 
 # Arguments that change what a run measures (the step budget aside): a checkpoint or result file of other values
@@ -113,6 +114,8 @@ def build_model(args: argparse.Namespace, env):
     )
     if args.algo == "sac":
         return SAC("MultiInputPolicy", env, **common)
+    if args.algo == "gcsl":
+        return GCSL("MultiInputPolicy", env, **common)  # its own learning rate (1e-3) and hindsight-only buffer
     if args.algo in ("sac_her", "sac_her_rnd"):
         return SAC(
             "MultiInputPolicy",
@@ -263,7 +266,7 @@ def main() -> None:
 
     train_env = training_env(args, env)
     rnd = train_env.rnd if isinstance(train_env, RNDRewardWrapper) else None
-    algo_class = DiffSubgoal if args.algo in DIFFSUBGOAL_ALGORITHMS else SAC
+    algo_class = DiffSubgoal if args.algo in DIFFSUBGOAL_ALGORITHMS else GCSL if args.algo == "gcsl" else SAC
     if checkpoint is not None:
         checkpoint.lock()
         if args.resume:
