@@ -6,6 +6,9 @@ and learning FetchReach.
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -158,3 +161,16 @@ def test_learns_fetch_reach():
     eval_env = Monitor(make_goal_env("FetchReach-v4"))
     eval_env.reset(seed=10_000)
     assert evaluate_success(model, eval_env, 20) >= 0.7  # random actions: about 0.05
+
+
+def test_env_ids_of_gymnasium_robotics_work_without_registering_first():
+    # A fresh interpreter: nothing has registered gymnasium-robotics' envs before the constructor runs
+    code = (
+        "from sb3_diffsubgoal import GCSL, DiffSubgoal\n"
+        "GCSL('MultiInputPolicy', 'FetchReach-v4')\n"
+        "DiffSubgoal('MultiInputPolicy', 'PointMaze_UMaze-v3', pretrain_steps=0)\n"
+        "print('built')"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and "built" in done.stdout, done.stderr[-1500:]
+    assert "continuing_task=True" in done.stderr  # the PointMaze id still warns about its defaults

@@ -38,6 +38,7 @@ from sb3_diffsubgoal.diffsubgoal.subgoal_tracking import (
     with_subgoals,
     with_subgoals_in_terminal_observations,
 )
+from sb3_diffsubgoal.envs import register_robotics_envs
 from sb3_diffsubgoal.subgoals.diffusion import DiffusionSubgoalPolicy
 from sb3_diffsubgoal.subgoals.trainer import SubgoalTrainer
 from sb3_diffsubgoal.subgoals.value import GoalValueNetwork
@@ -206,6 +207,8 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         check_finite: bool = True,
         _init_setup_model: bool = True,
     ) -> None:
+        if isinstance(env, str):
+            register_robotics_envs()  # SB3 makes the env with gym.make: gymnasium-robotics' ids must be registered
         if isinstance(env, str) and env.startswith(CONTINUING_BY_DEFAULT):
             warnings.warn(
                 f"env={env!r} is made by gym.make with its defaults, so continuing_task=True: episodes do not end at the "

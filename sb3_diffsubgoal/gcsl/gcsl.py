@@ -24,6 +24,7 @@ from torch.nn import functional as F
 from sb3_diffsubgoal.common.atomic import AtomicSaves
 from sb3_diffsubgoal.common.deferred_buffer import ReplayBufferOnLearn
 from sb3_diffsubgoal.diffsubgoal.arguments import check_goal_space
+from sb3_diffsubgoal.envs import register_robotics_envs
 from sb3_diffsubgoal.gcsl.buffers import HindsightReplayBuffer
 from sb3_diffsubgoal.gcsl.policies import GCSLPolicy, MultiInputPolicy
 
@@ -91,6 +92,8 @@ class GCSL(AtomicSaves, ReplayBufferOnLearn):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        if isinstance(env, str):
+            register_robotics_envs()  # SB3 makes the env with gym.make: gymnasium-robotics' ids must be registered
         super().__init__(
             policy,
             env,
