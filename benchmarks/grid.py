@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import warnings
@@ -70,6 +71,13 @@ ENV_SETTINGS = {
 GRIDS = {
     "sawyerreach": Grid(envs=("SawyerReach-v1",)),
     "fetchreach": Grid(envs=("FetchReach-v4",)),
+    # Is SAC+HER's FetchReach result a matter of its SB3 defaults? rl-zoo3's tuned gamma and learning rate for it
+    "fetchreach_sac_her_zoo": Grid(
+        envs=("FetchReach-v4",),
+        algos=("sac_her",),
+        seeds=(0, 1, 2),
+        cell_args="""--algo-kwargs '{"gamma": 0.95, "learning_rate": 0.001}'""",
+    ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
     # What V and the subgoal policy learned from the agent's own episodes buy, against SAC+HER
@@ -87,7 +95,7 @@ def cell_arguments(env: str, algo: str, seed: int, results: Path, cell_args: str
     if env not in ENV_SETTINGS:
         raise ValueError(f"no settings for env {env!r} in benchmarks/grid.py ENV_SETTINGS (known: {sorted(ENV_SETTINGS)})")
     return [
-        "--algo", algo, "--env", env, "--seed", str(seed), *ENV_SETTINGS[env].split(), *cell_args.split(),
+        "--algo", algo, "--env", env, "--seed", str(seed), *shlex.split(ENV_SETTINGS[env]), *shlex.split(cell_args),
         "--out-dir", str(results), "--checkpoint-dir", str(results / "checkpoints"), "--resume",
     ]  # fmt: skip
 

@@ -418,7 +418,7 @@ STUDIES = {"guidance_goal": ("guidance_goal", "guidance_goal")}
 
 
 # Side-by-side comparisons of algorithms, one table and figure per env: section prefix -> results subfolder
-COMPARISONS = {"paper_envs": "paper_envs", "no_dataset": "no_dataset"}
+COMPARISONS = {"paper_envs": "paper_envs", "no_dataset": "no_dataset", "sac_her_zoo": "fetchreach_sac_her_zoo"}
 
 # Re-runs of committed runs with newer code: section name -> results subfolder
 RERUNS = {"learning_unchanged": "unchanged"}

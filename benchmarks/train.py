@@ -80,14 +80,17 @@ def rnd_coef(args: argparse.Namespace) -> float:
 # Arguments that change what a run measures (the step budget aside): a checkpoint or result file of other values
 # measured something else
 MEASURED_ARGS = ("env", "algo", "seed", "eval_freq", "eval_episodes", "net_width", "net_depth", "batch_size",
-                 "learning_starts", "tag")  # fmt: skip
+                 "learning_starts", "algo_kwargs", "tag")  # fmt: skip
 DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal")
+# What runs recorded before an argument existed did: the value it stands for
+SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}"}
 
 
 def settings(args: argparse.Namespace) -> dict:
     """What this run measures, the budget aside: the measured arguments and the effective RND weight."""
     keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if args.algo in DIFFSUBGOAL_ALGORITHMS else ())
-    return {**{key: getattr(args, key, None) for key in keys}, "rnd_coef": rnd_coef(args)}
+    values = {key: getattr(args, key, SETTINGS_BEFORE_THEY_EXISTED.get(key)) for key in keys}
+    return {**values, "rnd_coef": rnd_coef(args)}
 
 
 def training_env(args: argparse.Namespace, env):
@@ -111,6 +114,7 @@ def build_model(args: argparse.Namespace, env):
         seed=args.seed,
         verbose=0,
         device="cpu",
+        **json.loads(args.algo_kwargs),  # e.g. '{"gamma": 0.95}': over the shared settings
     )
     if args.algo == "sac":
         return SAC("MultiInputPolicy", env, **common)
@@ -217,11 +221,24 @@ class Checkpoint:
             return
         state = json.loads((folder / "state.json").read_text())
         saved = state.get("settings")
+        if saved is not None:
+            saved = {**SETTINGS_BEFORE_THEY_EXISTED, **saved}
         if saved is not None and saved != expected:
             differ = {key: (saved.get(key), value) for key, value in expected.items() if saved.get(key) != value}
             sys.exit(f"{folder} was made with other settings (saved, now): {differ}; use another --checkpoint-dir")
         if state["curve"] and state["curve"][-1]["steps"] > steps:
             sys.exit(f"{folder} is at {state['curve'][-1]['steps']} steps, past --steps {steps}")
+
+
+def algo_kwargs(text: str) -> str:
+    """``--algo-kwargs``: a JSON object of constructor arguments, kept as its canonical text (sorted keys)."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise argparse.ArgumentTypeError(f"not JSON: {error}") from error
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"a JSON object of constructor arguments, got {text!r}")
+    return json.dumps(value, sort_keys=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -242,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--subgoal-steps", type=int, default=25)
     parser.add_argument("--rnd-coef", type=float, default=None, help="RND bonus weight (default: 0.1 for sac_her_rnd, else 0)")
     parser.add_argument("--guidance-goal", choices=["pursued_subgoal", "relabelled_goal"], default="pursued_subgoal")
+    parser.add_argument("--algo-kwargs", default="{}", type=algo_kwargs, help="JSON dict of constructor arguments")
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --checkpoint-dir")
