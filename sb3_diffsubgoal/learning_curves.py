@@ -80,7 +80,7 @@ def load_success_curve(path: str | os.PathLike, window: int = 100) -> SuccessCur
     if path.is_dir():
         path = path / EVALUATIONS if (path / EVALUATIONS).exists() else path
     if path.name == EVALUATIONS:
-        with np.load(path) as data:
+        with np.load(path, allow_pickle=False) as data:
             if "successes" not in data or data["successes"].size == 0:
                 raise ValueError(f"{path} has no 'successes': the EvalCallback's env reported no info['is_success']")
             return SuccessCurve(data["timesteps"], data["successes"].mean(axis=1), str(path), "evaluation")
