@@ -24,6 +24,7 @@ checkpoints, so a cell never runs twice at once.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import shlex
@@ -44,18 +45,32 @@ HERE = Path(__file__).resolve().parent
 @dataclass(frozen=True)
 class Grid:
     """
-    A fixed grid: every (env, algorithm, seed) combination is one cell.
+    A fixed grid: every (env, algorithm, seed[, variant]) combination is one cell.
 
     :param envs: Env ids; each must have an entry in ``ENV_SETTINGS``
     :param algos: ``train.py`` algorithms
     :param seeds: Seeds
     :param cell_args: ``train.py`` arguments of every cell, after (so over) its env's ``ENV_SETTINGS``
+    :param variants: ``(name, train.py arguments)`` pairs, a fourth dimension of the grid: each cell runs with its
+        variant's arguments (after ``cell_args``) and its result file is tagged ``_<name>``
     """
 
     envs: tuple[str, ...]
     algos: tuple[str, ...] = ("diffsubgoal", "sac", "sac_her", "sac_her_rnd")
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     cell_args: str = ""
+    variants: tuple[tuple[str, str], ...] = ()
+
+    def search_space(self) -> dict[str, list]:
+        """The grid's dimensions and their values (``variant`` only when the grid has variants)."""
+        space: dict[str, list] = {"env": list(self.envs), "algo": list(self.algos), "seed": list(self.seeds)}
+        if self.variants:
+            space["variant"] = [name for name, _ in self.variants]
+        return space
+
+    def cells(self) -> list[tuple]:
+        """Every cell, as the tuple of its values in ``search_space`` order."""
+        return list(itertools.product(*self.search_space().values()))
 
 
 # train.py arguments per env (budget, evaluation period, DiffSubgoal's data and pretraining); the rest are
@@ -71,6 +86,24 @@ ENV_SETTINGS = {
 GRIDS = {
     "sawyerreach": Grid(envs=("SawyerReach-v1",)),
     "fetchreach": Grid(envs=("FetchReach-v4",)),
+    # The paper's ablations of DiffSubgoal (issue 11): subgoal step k, no subgoals, no guidance, neither, corrupted
+    # data, RND. Not run yet (60 runs of about 15 min each on a 2-core CPU). "unsuccess" data needs a goal region
+    # (corrupt(..., center=...)) that fits this env's random goals: not chosen yet.
+    "ablations_medium": Grid(
+        envs=("PointMaze_Medium-v3",),
+        algos=("diffsubgoal",),
+        cell_args="--steps 30000 --eval-freq 10000",
+        variants=(
+            *((f"k{k}", f"--subgoal-steps {k}") for k in (5, 15, 25, 50, 100)),
+            ("no_subgoals", """--algo-kwargs '{"use_subgoals": false}'"""),
+            ("no_guidance", """--algo-kwargs '{"guidance_coef_start": 0.0, "guidance_coef_end": 0.0}'"""),
+            ("neither", """--algo-kwargs '{"use_subgoals": false, "guidance_coef_start": 0.0, "guidance_coef_end": 0.0}'"""),
+            ("mini", "--corrupt mini"),
+            ("incomplete", "--corrupt incomplete"),
+            ("noisy", "--corrupt noisy"),
+            ("rnd_0.1", "--rnd-coef 0.1"),
+        ),
+    ),
     # Is SAC+HER's FetchReach result a matter of its SB3 defaults? rl-zoo3's tuned gamma and learning rate for it
     "fetchreach_sac_her_zoo": Grid(
         envs=("FetchReach-v4",),
@@ -111,9 +144,9 @@ def run_cell(trial: optuna.Trial, grid: Grid, results: Path, cell_args: str) -> 
     Optuna objective: run (or reuse) the trial's cell and return its final success rate. When the sampler hands out a
     cell that another live trial is running (it does once no cell is left unstarted), this worker stops instead.
     """
-    env = trial.suggest_categorical("env", grid.envs)
-    algo = trial.suggest_categorical("algo", grid.algos)
-    seed = trial.suggest_categorical("seed", grid.seeds)
+    cell = {name: trial.suggest_categorical(name, values) for name, values in grid.search_space().items()}
+    env, algo, seed = cell["env"], cell["algo"], cell["seed"]
+    name = " / ".join(f"{value}" for value in cell.values())
     running = [
         other.number
         for other in trial.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
@@ -121,8 +154,9 @@ def run_cell(trial: optuna.Trial, grid: Grid, results: Path, cell_args: str) -> 
     ]
     if running:
         trial.study.stop()
-        raise optuna.TrialPruned(f"cell {env} / {algo} / seed {seed} is running in trial {running[0]}; nothing left to start")
-    arguments = cell_arguments(env, algo, seed, results, f"{grid.cell_args} {cell_args}")
+        raise optuna.TrialPruned(f"cell {name} is running in trial {running[0]}; nothing left to start")
+    variant = f"{dict(grid.variants)[cell['variant']]} --tag _{cell['variant']}" if "variant" in cell else ""
+    arguments = cell_arguments(env, algo, seed, results, f"{grid.cell_args} {variant} {cell_args}")
     planned = build_parser().parse_args(arguments)
     result_file = results / f"{env}_{algo}_seed{seed}{planned.tag}.json"
     if result_file.exists() and same_settings(planned, json.loads(result_file.read_text())):
@@ -136,7 +170,7 @@ def run_cell(trial: optuna.Trial, grid: Grid, results: Path, cell_args: str) -> 
             environment = {**os.environ, PARENT_PID_VARIABLE: str(os.getpid())}  # the child dies with this worker
             done = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env=environment)
         if done.returncode != 0:
-            raise RuntimeError(f"cell {env} / {algo} / seed {seed} failed with exit code {done.returncode}; see {log}")
+            raise RuntimeError(f"cell {name} failed with exit code {done.returncode}; see {log}")
     return json.loads(result_file.read_text())["curve"][-1]["success_rate"]
 
 
@@ -147,34 +181,44 @@ def open_study(name: str, grid: Grid, storage_url: str, heartbeat_interval: int,
         grace_period=grace_period,
         heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(),
     )
-    sampler = optuna.samplers.GridSampler({"env": list(grid.envs), "algo": list(grid.algos), "seed": list(grid.seeds)})
+    sampler = optuna.samplers.GridSampler(grid.search_space())
     return optuna.create_study(study_name=name, storage=storage, sampler=sampler, direction="maximize", load_if_exists=True)
 
 
-def requeue_failed_cells(study: optuna.Study) -> list[tuple]:
+def newest_trials(study: optuna.Study, grid: Grid) -> dict[tuple, optuna.trial.FrozenTrial]:
+    """The newest trial of every cell of the grid that has one, by cell (values in ``search_space`` order)."""
+    keys = list(grid.search_space())
+    newest = {}
+    for trial in sorted(study.get_trials(deepcopy=False), key=lambda trial: trial.number):
+        if set(keys) <= trial.params.keys():
+            newest[tuple(trial.params[key] for key in keys)] = trial
+    return newest
+
+
+def requeue_failed_cells(study: optuna.Study, grid: Grid) -> list[tuple]:
     """
     Put back in the queue every cell whose newest trial failed with an error (a stale heartbeat is retried by the
     storage already), so that a fixed bug or a freed resource lets the grid finish.
 
     :return: The cells put back.
     """
-    newest: dict[tuple, optuna.trial.FrozenTrial] = {}
-    for trial in sorted(study.get_trials(deepcopy=False), key=lambda trial: trial.number):
-        if {"env", "algo", "seed"} <= trial.params.keys():
-            newest[(trial.params["env"], trial.params["algo"], trial.params["seed"])] = trial
-    failed = [cell for cell, trial in newest.items() if trial.state == TrialState.FAIL]
-    for env, algo, seed in failed:
-        study.enqueue_trial({"env": env, "algo": algo, "seed": seed})
+    failed = [cell for cell, trial in newest_trials(study, grid).items() if trial.state == TrialState.FAIL]
+    for cell in failed:
+        study.enqueue_trial(dict(zip(grid.search_space(), cell, strict=True)))
     return failed
 
 
-def cell_states(study: optuna.Study) -> dict[tuple, str]:
-    """The newest state of every cell that has a trial: ``{(env, algo, seed): "complete" | "running" | ...}``."""
+def cell_states(study: optuna.Study, grid: Grid) -> dict[tuple, str]:
+    """The state of every cell: its newest trial's ("complete", "running", "complete (reused)", ...) or "not started"."""
+    newest = newest_trials(study, grid)
     states = {}
-    for trial in sorted(study.get_trials(deepcopy=False), key=lambda trial: trial.number):
-        if {"env", "algo", "seed"} <= trial.params.keys():
-            state = trial.state.name.lower() + (" (reused)" if "reused" in trial.user_attrs else "")
-            states[(trial.params["env"], trial.params["algo"], trial.params["seed"])] = state
+    for cell in grid.cells():
+        trial = newest.get(cell)
+        states[cell] = (
+            "not started"
+            if trial is None
+            else trial.state.name.lower() + (" (reused)" if "reused" in trial.user_attrs else "")
+        )
     return states
 
 
@@ -198,6 +242,7 @@ def main() -> None:
         algos=tuple(args.algos or grid.algos),
         seeds=tuple(args.seeds if args.seeds is not None else grid.seeds),
         cell_args=grid.cell_args,
+        variants=grid.variants,
     )
     if not grid.envs:
         parser.error("give --grid or --envs")
@@ -209,15 +254,13 @@ def main() -> None:
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)  # the heartbeat's
     study = open_study(name, grid, storage, args.heartbeat_interval, args.grace_period)
     if args.command == "work":
-        for cell in requeue_failed_cells(study):
+        for cell in requeue_failed_cells(study, grid):
             print(f"queued again after a failure: {cell}")
         # A failed cell is reported and left for the next worker start; the others go on
         study.optimize(lambda trial: run_cell(trial, grid, results, args.cell_args), catch=(RuntimeError,))
-    states = cell_states(study)
-    for env in grid.envs:
-        for algo in grid.algos:
-            for seed in grid.seeds:
-                print(f"{env:24s} {algo:12s} seed {seed}: {states.get((env, algo, seed), 'not started')}")
+    for cell, state in cell_states(study, grid).items():
+        env, algo, seed, *variant = cell
+        print(f"{env:24s} {algo:12s} seed {seed}{' ' + variant[0] if variant else ''}: {state}")
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ from sb3_diffsubgoal import GCSL, DiffSubgoal
 from sb3_diffsubgoal.common.evaluation import evaluate_success
 from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import cached_dataset_path, load_dataset
+from sb3_diffsubgoal.datasets import cached_dataset_path, corrupt, load_dataset
 
 # diffsubgoal_no_dataset: DiffSubgoal without offline data, V and the subgoal policy learned from its own episodes
 ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "gcsl", "sac", "sac_her", "sac_her_rnd")
@@ -81,9 +81,9 @@ def rnd_coef(args: argparse.Namespace) -> float:
 # measured something else
 MEASURED_ARGS = ("env", "algo", "seed", "eval_freq", "eval_episodes", "net_width", "net_depth", "batch_size",
                  "learning_starts", "algo_kwargs", "tag")  # fmt: skip
-DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal")
+DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal", "corrupt", "corrupt_kwargs")
 # What runs recorded before an argument existed did: the value it stands for
-SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}"}
+SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_kwargs": "{}"}
 
 
 def settings(args: argparse.Namespace) -> dict:
@@ -132,6 +132,8 @@ def build_model(args: argparse.Namespace, env):
     if args.algo == "diffsubgoal":
         dataset_path = cached_dataset_path(args.env, args.dataset_steps, seed=1000 + args.seed, cache_dir=args.out_dir)
         dataset = load_dataset(dataset_path, env=env)
+        if args.corrupt is not None:  # the paper's data-quality ablations, on the same generated data
+            dataset = corrupt(dataset, args.corrupt, seed=args.seed, **json.loads(args.corrupt_kwargs))
     return DiffSubgoal(
         "MultiInputPolicy",
         env,
@@ -230,14 +232,14 @@ class Checkpoint:
             sys.exit(f"{folder} is at {state['curve'][-1]['steps']} steps, past --steps {steps}")
 
 
-def algo_kwargs(text: str) -> str:
-    """``--algo-kwargs``: a JSON object of constructor arguments, kept as its canonical text (sorted keys)."""
+def json_object(text: str) -> str:
+    """A JSON object argument (``--algo-kwargs``, ``--corrupt-kwargs``), kept as its canonical text (sorted keys)."""
     try:
         value = json.loads(text)
     except json.JSONDecodeError as error:
         raise argparse.ArgumentTypeError(f"not JSON: {error}") from error
     if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"a JSON object of constructor arguments, got {text!r}")
+        raise argparse.ArgumentTypeError(f"a JSON object of keyword arguments, got {text!r}")
     return json.dumps(value, sort_keys=True)
 
 
@@ -259,7 +261,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--subgoal-steps", type=int, default=25)
     parser.add_argument("--rnd-coef", type=float, default=None, help="RND bonus weight (default: 0.1 for sac_her_rnd, else 0)")
     parser.add_argument("--guidance-goal", choices=["pursued_subgoal", "relabelled_goal"], default="pursued_subgoal")
-    parser.add_argument("--algo-kwargs", default="{}", type=algo_kwargs, help="JSON dict of constructor arguments")
+    parser.add_argument("--algo-kwargs", default="{}", type=json_object, help="JSON dict of constructor arguments")
+    parser.add_argument("--corrupt", default=None, choices=["mini", "incomplete", "noisy", "unsuccess"],
+                        help="DiffSubgoal: corrupt its dataset so (sb3_diffsubgoal.datasets.corrupt)")  # fmt: skip
+    parser.add_argument("--corrupt-kwargs", default="{}", type=json_object, help="JSON dict of corrupt()'s options")
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --checkpoint-dir")

@@ -146,3 +146,33 @@ def test_grid_takes_up_a_killed_workers_cell(tmp_path: Path) -> None:
     again = subprocess.run([*grid, "--study", "again"], env=_environment(), capture_output=True, text=True, timeout=120)
     assert again.returncode == 0, again.stderr[-2000:]
     assert again.stdout.count("complete (reused)") == 2
+
+
+def test_grid_variants_run_with_their_arguments_and_tags(tmp_path: Path, monkeypatch) -> None:
+    """A grid's variants are a dimension of its cells: each runs with its own train.py arguments and result tag."""
+    grid_module = _load_grid()
+    monkeypatch.setenv("PYTHONPATH", str(REPO))
+    grid = grid_module.Grid(
+        envs=("PointMaze_UMaze-v3",),
+        algos=("diffsubgoal",),
+        seeds=(0,),
+        cell_args=f"{TINY} --dataset-steps 3000 --pretrain-steps 20 --steps 800",
+        variants=(("no_subgoals", """--algo-kwargs '{"use_subgoals": false}'"""), ("mini", "--corrupt mini")),
+    )
+    study = grid_module.open_study("variants", grid, f"sqlite:///{tmp_path / 'grid.db'}", 60, 300)
+    study.optimize(lambda trial: grid_module.run_cell(trial, grid, tmp_path, ""))
+    assert set(grid_module.cell_states(study, grid).values()) == {"complete"}
+    no_subgoals = json.loads((tmp_path / "PointMaze_UMaze-v3_diffsubgoal_seed0_no_subgoals.json").read_text())
+    mini = json.loads((tmp_path / "PointMaze_UMaze-v3_diffsubgoal_seed0_mini.json").read_text())
+    assert no_subgoals["args"]["algo_kwargs"] == '{"use_subgoals": false}' and no_subgoals["args"]["corrupt"] is None
+    assert mini["args"]["corrupt"] == "mini" and mini["args"]["algo_kwargs"] == "{}"
+    assert [point["steps"] for point in mini["curve"]] == [400, 800]
+
+
+def _load_grid():
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        import grid
+    finally:
+        sys.path.remove(str(REPO / "benchmarks"))
+    return grid

@@ -231,6 +231,29 @@ def test_buffer_stores_the_subgoal_as_desired_goal(pretrained):
     assert not np.allclose(stored["next_desired_goal"][last], env_goals[last])
 
 
+def test_without_subgoals_the_low_level_pursues_the_env_goal_and_is_still_guided(dataset, monkeypatch):
+    """
+    ``use_subgoals=False`` (the paper's "no subgoals" ablation): after pretraining, the buffer holds the env's goal as
+    ``desired_goal``, ``predict_subgoal`` returns it, and the low-level updates still train the guidance critic.
+    """
+    model = DiffSubgoal("MultiInputPolicy", make_env(), **{**MICRO, "offline_dataset": dataset, "use_subgoals": False})
+    guided = []
+    original = DiffSubgoal._guidance_observations
+    monkeypatch.setattr(DiffSubgoal, "_guidance_observations", lambda self, data: guided.append(1) or original(self, data))
+    proposals = record_proposals(model)  # subgoal_interval 1: one call per step, with the env goal it saw
+    model.learn(LEARN_STEPS)
+    assert model._subgoals_ready() and guided, "the guidance critic did not train"
+    env_goals = np.concatenate([call["env_goal"] for call in proposals])
+    assert len(env_goals) == LEARN_STEPS and len(np.unique(env_goals, axis=0)) > 1  # more than one episode's goal
+    buffer = model.replay_buffer
+    np.testing.assert_allclose(buffer.observations["desired_goal"][:LEARN_STEPS, 0], env_goals, atol=1e-6)
+    obs, _ = make_env().reset(seed=5)
+    np.testing.assert_allclose(model.predict_subgoal(obs), obs["desired_goal"])
+    # the same model with subgoals on proposes something else
+    model.use_subgoals = True
+    assert not np.allclose(model.predict_subgoal(obs), obs["desired_goal"])
+
+
 # ---------------------------------------------------------------- 4. RND enters the critic target
 class _TargetCaptured(Exception):
     pass

@@ -133,6 +133,8 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         finished online episodes are added to it). None: only when there is no offline dataset
     :param goal_threshold: Distance at which a goal counts as reached; None uses the env's ``compute_reward``
     :param subgoal_seed: Seed of the subgoal noise used by deterministic predictions
+    :param use_subgoals: Let the high-level policy propose subgoals; False: the low level pursues the env's goal, the
+        guidance critic and V still on it (the paper's "no subgoals" ablation)
     :param check_finite: Stop training with :class:`~sb3_diffsubgoal.common.guards.NonFiniteTrainingError` at a NaN
         or infinite loss (checked after every ``train`` call online, every logging interval in pretraining) or
         parameter (every ``parameter_check_interval`` online updates and every pretraining logging interval), naming
@@ -204,6 +206,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         online_subgoal_training: bool | None = None,
         goal_threshold: float | None = None,
         subgoal_seed: int = 0,
+        use_subgoals: bool = True,
         check_finite: bool = True,
         _init_setup_model: bool = True,
     ) -> None:
@@ -269,6 +272,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         self.online_subgoal_training = offline_dataset is None if online_subgoal_training is None else online_subgoal_training
         self.goal_threshold = goal_threshold
         self.subgoal_seed = subgoal_seed
+        self.use_subgoals = use_subgoals
         self.check_finite = check_finite
         # Saved training state
         self._pretrained = False
@@ -441,7 +445,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
 
     def _propose_subgoals(self, observation: dict[str, np.ndarray], deterministic: bool) -> np.ndarray:
         desired_goal = observation["desired_goal"]
-        if not self._subgoals_ready():
+        if not self.use_subgoals or not self._subgoals_ready():
             return desired_goal.astype(np.float32)
         generator = None
         if deterministic:
