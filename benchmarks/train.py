@@ -223,10 +223,12 @@ class Checkpoint:
             return
         state = json.loads((folder / "state.json").read_text())
         saved = state.get("settings")
-        if saved is not None:
-            saved = {**SETTINGS_BEFORE_THEY_EXISTED, **saved}
+        if saved is not None:  # settings added since the checkpoint was written had their old meaning then
+            saved = {**{key: value for key, value in SETTINGS_BEFORE_THEY_EXISTED.items() if key in expected}, **saved}
         if saved is not None and saved != expected:
-            differ = {key: (saved.get(key), value) for key, value in expected.items() if saved.get(key) != value}
+            differ = {
+                key: (saved.get(key), expected.get(key)) for key in {*saved, *expected} if saved.get(key) != expected.get(key)
+            }
             sys.exit(f"{folder} was made with other settings (saved, now): {differ}; use another --checkpoint-dir")
         if state["curve"] and state["curve"][-1]["steps"] > steps:
             sys.exit(f"{folder} is at {state['curve'][-1]['steps']} steps, past --steps {steps}")
