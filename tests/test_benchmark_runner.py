@@ -169,6 +169,31 @@ def test_grid_variants_run_with_their_arguments_and_tags(tmp_path: Path, monkeyp
     assert [point["steps"] for point in mini["curve"]] == [400, 800]
 
 
+def test_a_failed_cell_does_not_stop_the_grid_and_is_queued_again(tmp_path: Path, monkeypatch) -> None:
+    grid_module = _load_grid()
+    monkeypatch.setenv("PYTHONPATH", str(REPO))
+    grid = grid_module.Grid(
+        envs=("PointMaze_UMaze-v3",),
+        algos=("sac",),
+        seeds=(0,),
+        cell_args=f"{TINY} --steps 400",
+        variants=(("broken", """--algo-kwargs '{"no_such_argument": 1}'"""), ("fine", "")),
+    )
+    study = grid_module.open_study("failing", grid, f"sqlite:///{tmp_path / 'grid.db'}", 60, 300)
+    study.optimize(lambda trial: grid_module.run_cell(trial, grid, tmp_path, ""), catch=(RuntimeError,))
+    states = grid_module.cell_states(study, grid)
+    assert states == {("PointMaze_UMaze-v3", "sac", 0, "broken"): "fail", ("PointMaze_UMaze-v3", "sac", 0, "fine"): "complete"}
+    assert "no_such_argument" in (tmp_path / "logs" / "PointMaze_UMaze-v3_sac_seed0_broken.log").read_text()
+    assert grid_module.requeue_failed_cells(study, grid) == [("PointMaze_UMaze-v3", "sac", 0, "broken")]
+    waiting = study.get_trials(states=(optuna.trial.TrialState.WAITING,))
+    broken = {"env": "PointMaze_UMaze-v3", "algo": "sac", "seed": 0, "variant": "broken"}
+    assert [trial.system_attrs["fixed_params"] for trial in waiting] == [broken]
+    # The next worker runs that cell first (and it fails again: the bug is not fixed)
+    study.optimize(lambda trial: grid_module.run_cell(trial, grid, tmp_path, ""), n_trials=1, catch=(RuntimeError,))
+    failed = study.get_trials(states=(optuna.trial.TrialState.FAIL,))
+    assert len(failed) == 2 and all(trial.params == broken for trial in failed)
+
+
 def _load_grid():
     sys.path.insert(0, str(REPO / "benchmarks"))
     try:
