@@ -111,6 +111,13 @@ GRIDS = {
         seeds=(0, 1, 2),
         cell_args="""--algo-kwargs '{"gamma": 0.95, "learning_rate": 0.001}'""",
     ),
+    # Why is GCSL ahead of DiffSubgoal on FetchReach: do the subgoals matter there? (seeds whose datasets exist)
+    "fetchreach_no_subgoals": Grid(
+        envs=("FetchReach-v4",),
+        algos=("diffsubgoal",),
+        seeds=(1, 2, 4),
+        cell_args="""--algo-kwargs '{"use_subgoals": false}' --tag _no_subgoals""",
+    ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
     # What V and the subgoal policy learned from the agent's own episodes buy, against SAC+HER

@@ -67,6 +67,12 @@ def load_results(folder: str) -> dict[str, dict[str, list[dict]]]:
     return grouped
 
 
+def run_label(run: dict) -> str:
+    """An algorithm's label, with the run's tag when it has one (``DiffSubgoal (no_subgoals)``)."""
+    tag = run.get("args", {}).get("tag", "").strip("_")
+    return LABELS.get(run["algo"], run["algo"]) + (f" ({tag})" if tag else "")
+
+
 def label_order(name: str) -> tuple[int, str]:
     """Sort key of an algorithm or variant: LABELS' order first, then the rest by name."""
     return (list(LABELS).index(name), name) if name in LABELS else (len(LABELS), name)
@@ -197,7 +203,7 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
         pretrain = np.mean([run["pretrain_seconds"] for run in runs])
         inputs = INPUTS.get(algo, "?").format(**runs[0]["args"])
         lines.append(
-            f"| {LABELS.get(algo, algo)} | {seeds} | {'; '.join(cells)} | {to[0.5]} | {to[0.8]} | {per_step:.1f} |"
+            f"| {run_label(runs[0])} | {seeds} | {'; '.join(cells)} | {to[0.5]} | {to[0.8]} | {per_step:.1f} |"
             f" {pretrain:.0f} | {inputs} |"
         )
     return "\n".join(lines)
@@ -418,7 +424,12 @@ STUDIES = {"guidance_goal": ("guidance_goal", "guidance_goal")}
 
 
 # Side-by-side comparisons of algorithms, one table and figure per env: section prefix -> results subfolder
-COMPARISONS = {"paper_envs": "paper_envs", "no_dataset": "no_dataset", "sac_her_zoo": "fetchreach_sac_her_zoo"}
+COMPARISONS = {
+    "paper_envs": "paper_envs",
+    "no_dataset": "no_dataset",
+    "sac_her_zoo": "fetchreach_sac_her_zoo",
+    "no_subgoals": "fetchreach_no_subgoals",
+}
 
 # Re-runs of committed runs with newer code: section name -> results subfolder
 RERUNS = {"learning_unchanged": "unchanged"}
