@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_diffsubgoal.learning_curves import mean_and_t_interval
+
 LABELS = {
     "diffsubgoal": "DiffSubgoal",
     "diffsubgoal_no_dataset": "DiffSubgoal, no dataset",
@@ -130,23 +132,23 @@ def table_env(env: str, algos: dict[str, list[dict]]) -> str:
 
 def mean_and_ci(values: np.ndarray) -> tuple[float, float]:
     """Mean over seeds and the half-width of its 95 % Student-t confidence interval (0 for one seed)."""
-    from scipy import stats
-
-    if len(values) < 2:
-        return float(np.mean(values)), 0.0
-    half_width = stats.t.ppf(0.975, len(values) - 1) * np.std(values, ddof=1) / np.sqrt(len(values))
-    return float(np.mean(values)), float(half_width)
+    mean, half_width = mean_and_t_interval(np.asarray(values, dtype=float)[:, None])
+    return float(mean[0]), float(half_width[0])
 
 
 def steps_to(steps: np.ndarray, success: np.ndarray, threshold: float) -> str:
     """First evaluation at which the seed-mean success reaches ``threshold``, or "> budget"."""
-    reached = np.flatnonzero(reaches(success, threshold))
-    return _steps(int(steps[reached[0]])) if len(reached) else f"> {_steps(int(steps[-1]))}"
+    first = first_step_reaching(steps, success, threshold)
+    return _steps(first) if first is not None else f"> {_steps(int(steps[-1]))}"
 
 
-def reaches(success: np.ndarray, threshold: float) -> np.ndarray:
-    """Per evaluation, whether the seed-mean success is >= threshold (0.8 from (0.4 + 1 + 1) / 3 counts: no float miss)."""
-    return success.mean(axis=0) >= threshold - 1e-9
+def first_step_reaching(steps: np.ndarray, success: np.ndarray, threshold: float) -> int | None:
+    """
+    Steps of the first evaluation whose seed-mean success is >= threshold (0.8 from (0.4 + 1 + 1) / 3 counts: no
+    float miss), or None.
+    """
+    reached = np.flatnonzero(success.mean(axis=0) >= threshold - 1e-9)
+    return int(steps[reached[0]]) if len(reached) else None
 
 
 def ratio_to_reference(
@@ -156,12 +158,7 @@ def ratio_to_reference(
     Steps to ``threshold`` divided by the reference's (benchmark protocol): "< x" when only this one reaches it within
     its budget (x = its steps / the reference's budget), "> x" when only the reference does, "n/a" when neither.
     """
-
-    def first(steps: np.ndarray, success: np.ndarray) -> int | None:
-        reached = np.flatnonzero(reaches(success, threshold))
-        return int(steps[reached[0]]) if len(reached) else None
-
-    ours, theirs = first(steps, success), first(*reference)
+    ours, theirs = first_step_reaching(steps, success, threshold), first_step_reaching(*reference, threshold)
     if ours is not None and theirs is not None:
         return f"{ours / theirs:.2f}"
     if ours is not None:

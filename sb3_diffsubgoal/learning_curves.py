@@ -110,8 +110,6 @@ def mean_curve(curves: Sequence[SuccessCurve], n_points: int = 50) -> tuple[np.n
 
     :return: ``(steps, mean, half_width)``
     """
-    from scipy import stats
-
     length = min(len(curve.steps) for curve in curves)
     same_steps = all(np.array_equal(curve.steps[:length], curves[0].steps[:length]) for curve in curves)
     if all(curve.kind == "evaluation" for curve in curves) and same_steps:
@@ -121,11 +119,22 @@ def mean_curve(curves: Sequence[SuccessCurve], n_points: int = 50) -> tuple[np.n
         start = max(curve.steps[0] for curve in curves)
         steps = np.linspace(start, min(curve.steps[-1] for curve in curves), n_points)
         values = np.array([np.interp(steps, curve.steps, curve.success) for curve in curves])
+    return (steps, *mean_and_t_interval(values))
+
+
+def mean_and_t_interval(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Mean over runs and the half-width of its 95 % Student-t confidence interval, per column.
+
+    :param values: (n_runs, n_points)
+    :return: ``(mean, half_width)``, each (n_points,); the half-width is 0 for one run
+    """
+    from scipy import stats
+
     mean = values.mean(axis=0)
-    if len(curves) < 2:
-        return steps, mean, np.zeros_like(mean)
-    half_width = stats.t.ppf(0.975, len(curves) - 1) * values.std(axis=0, ddof=1) / np.sqrt(len(curves))
-    return steps, mean, half_width
+    if len(values) < 2:
+        return mean, np.zeros_like(mean)
+    return mean, stats.t.ppf(0.975, len(values) - 1) * values.std(axis=0, ddof=1) / np.sqrt(len(values))
 
 
 def plot_learning_curves(
