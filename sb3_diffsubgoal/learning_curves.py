@@ -152,6 +152,8 @@ def plot_learning_curves(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    from sb3_diffsubgoal.viz import save_figure
+
     figure = Figure(figsize=(6.4, 4.6), layout="constrained")
     FigureCanvasAgg(figure)
     axis = figure.add_subplot()
@@ -170,8 +172,4 @@ def plot_learning_curves(
     axis.grid(alpha=0.3)
     axis.set_title(f"{title} (mean over runs, shaded: 95 % t-interval)", fontsize=9)
     figure.legend(loc="outside lower center", ncols=1, fontsize=8)
-    parent = os.path.dirname(os.fspath(path))
-    if parent:
-        os.makedirs(parent, exist_ok=True)
-    figure.savefig(path, dpi=120)
-    return os.fspath(path)
+    return save_figure(figure, path)

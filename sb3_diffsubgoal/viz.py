@@ -72,7 +72,7 @@ def _figure_size(maze_map: list[list], base: float = 6.0) -> tuple[float, float]
     return n_cols * scale + 1.5, n_rows * scale + 0.8
 
 
-def _save(figure: Figure, path: str | os.PathLike) -> str:
+def save_figure(figure: Figure, path: str | os.PathLike) -> str:
     """
     Save a figure as PNG, creating the parent folder when needed.
 
@@ -139,7 +139,7 @@ def plot_dataset_coverage(
     ax.set_title(f"{env_id}: {dataset.n_episodes} episodes, {dataset.n_states} states{marks}", fontsize=9)
     ax.set_xlabel("x")
     ax.set_ylabel("y")
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def goal_dim_names(env_id: str, goal_dim: int) -> list[str]:
@@ -193,7 +193,7 @@ def plot_goal_histograms(dataset: ObservationDataset, env_id: str, path: str | o
             ax.set_ylabel("states (log)", fontsize=7)
     figure.suptitle(title, fontsize=10)
     figure.tight_layout()
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_subgoal_chain(
@@ -228,7 +228,7 @@ def plot_subgoal_chain(
     ax.plot(*desired_goal, marker="*", markersize=16, color="gold", markeredgecolor="k", label="goal", zorder=5)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     ax.set_title(title or env_id, fontsize=9)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def _draw_chain(figure: Figure, ax: Axes, achieved_goals: np.ndarray, subgoals: np.ndarray) -> None:
@@ -311,7 +311,7 @@ def plot_value_map(
     ax.plot(*goal[:2], marker="*", markersize=16, color="gold", markeredgecolor="k", label="goal g", zorder=5)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     ax.set_title(title or f"{env_id}: V(s, g) with the agent at rest at each point", fontsize=9)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_goal_trajectory(
@@ -360,4 +360,4 @@ def plot_goal_trajectory(
         if dim == 0:
             figure.legend(loc="outside lower center", ncols=3, fontsize=8)
     figure.suptitle(title, fontsize=10)
-    return _save(figure, path)
+    return save_figure(figure, path)
