@@ -80,7 +80,7 @@ ENV_SETTINGS = {
     "FetchReach-v4": "--steps 6000 --eval-freq 1000 --dataset-steps 100000 --pretrain-steps 5000 --subgoal-steps 15",
     "PointMaze_UMaze-v3": "--steps 30000 --eval-freq 5000",
     "PointMaze_Medium-v3": "--steps 50000 --eval-freq 10000",
-    "PointMaze_Large-v3": "--steps 50000 --eval-freq 10000",
+    "PointMaze_Large-v3": "--steps 30000 --eval-freq 5000",
 }
 
 GRIDS = {
@@ -117,6 +117,11 @@ GRIDS = {
         algos=("diffsubgoal",),
         seeds=(1, 2, 4),
         cell_args="""--algo-kwargs '{"use_subgoals": false}' --tag _no_subgoals""",
+    ),
+    # PointMaze Large (issue 10), GCSL included: does GCSL's lead on the reach tasks hold in a maze? Three seeds
+    # first; seeds 3 and 4 as a second grid into the same results folder when there is time
+    "pointmaze_large": Grid(
+        envs=("PointMaze_Large-v3",), algos=("diffsubgoal", "gcsl", "sac_her", "sac_her_rnd", "sac"), seeds=(0, 1, 2)
     ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
