@@ -147,3 +147,20 @@ def test_high_level_sees_the_ant_position(untrained_controller):
     assert not th.isclose(values[0], values[1])
     assert not np.allclose(model.predict_subgoal(obs), model.predict_subgoal(moved))
     env.close()
+
+
+def test_antmaze_generator_scales_the_controller_before_the_noise(untrained_controller, monkeypatch):
+    """action_scale multiplies the controller's action; the noise is added after it, at its own scale."""
+    from sb3_diffsubgoal.datasets.generators import antmaze
+
+    _, path = untrained_controller
+    monkeypatch.setattr(antmaze.AntWaypointController, "action", lambda self, obs, xy, waypoint: np.full(8, 0.5))
+    for scale, noise, expected in ((1.0, 0.0, 0.5), (0.6, 0.0, 0.3)):
+        data = generate_dataset("AntMaze_UMaze-v5", 20, seed=0, progress_bar=False, controller_path=str(path),
+                                keep_actions=True, action_scale=scale, noise=noise)  # fmt: skip
+        assert np.allclose(data.actions, expected) and data.metadata["action_scale"] == scale
+    noisy = generate_dataset("AntMaze_UMaze-v5", 200, seed=0, progress_bar=False, controller_path=str(path),
+                             keep_actions=True, action_scale=0.6, noise=0.2)  # fmt: skip
+    assert abs(float(np.std(noisy.actions - 0.3)) - 0.2) < 0.02 and abs(float(np.mean(noisy.actions)) - 0.3) < 0.02
+    with pytest.raises(ValueError, match=r"action_scale must be in \(0, 1\], got 1.5"):
+        generate_dataset("AntMaze_UMaze-v5", 20, progress_bar=False, controller_path=str(path), action_scale=1.5)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import os
 import pickle
@@ -139,3 +140,17 @@ def test_first_generation_of_a_cached_dataset_is_announced(tmp_path, capsys):
     assert f"Generating the PointMaze_UMaze-v3 dataset (300 steps, seed 0) into {path}" in capsys.readouterr().err
     cached_dataset_path("PointMaze_UMaze-v3", 300, seed=0, cache_dir=tmp_path)
     assert "Generating" not in capsys.readouterr().err  # read from the cache, silently
+
+
+def test_a_new_generator_version_does_not_read_the_old_versions_cache(tmp_path, monkeypatch):
+    """A generator that makes other data for the same arguments bumps its version: its cached files get a new name."""
+    from sb3_diffsubgoal.datasets import generate
+    from sb3_diffsubgoal.datasets.cache import cache_file, cached_dataset_path
+
+    assert cache_file("PointMaze_UMaze-v3", 300, 0, tmp_path).endswith("datasets/PointMaze_UMaze-v3_300_seed0.npz")
+    assert cache_file("AntMaze_UMaze-v5", 300, 0, tmp_path).endswith("datasets/AntMaze_UMaze-v5_300_seed0_v2.npz")
+    old = cached_dataset_path("PointMaze_UMaze-v3", 300, seed=0, cache_dir=tmp_path)
+    spec = generate.find_generator("PointMaze_UMaze-v3")
+    monkeypatch.setattr(generate, "_GENERATORS", [dataclasses.replace(spec, version=2), *generate._GENERATORS])
+    new = cached_dataset_path("PointMaze_UMaze-v3", 300, seed=0, cache_dir=tmp_path)
+    assert new != old and new.endswith("_seed0_v2.npz") and os.path.exists(old) and os.path.exists(new)

@@ -4,8 +4,9 @@ Generated datasets cached on disk: the cache folder, the file naming, the checks
 
 The cache folder is ``cache_dir``, else ``$SB3_DIFFSUBGOAL_CACHE``, else the user cache folder of
 ``platformdirs`` (``~/.cache/sb3_diffsubgoal`` on Linux, under ``$XDG_CACHE_HOME`` when set); a dataset lives
-at ``<cache>/datasets/<env_id>_<n_steps>_seed<seed>.npz``. The ``"generated:..."`` source strings that name these
-files are handled by :mod:`sb3_diffsubgoal.datasets.sources`.
+at ``<cache>/datasets/<env_id>_<n_steps>_seed<seed>.npz``, with ``_v<version>`` before ``.npz`` once its generator's
+version is above 1 (a generator that changed what it makes does not read its old files). The ``"generated:..."``
+source strings that name these files are handled by :mod:`sb3_diffsubgoal.datasets.sources`.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import platformdirs
 from filelock import FileLock, Timeout
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
-from sb3_diffsubgoal.datasets.generate import generate_dataset
+from sb3_diffsubgoal.datasets.generate import find_generator, generate_dataset
 
 CACHE_ENV_VAR = "SB3_DIFFSUBGOAL_CACHE"
 logger = logging.getLogger(__name__)
@@ -61,9 +62,12 @@ def cache_file(env_id: str, n_steps: int, seed: int, cache_dir: str | os.PathLik
     :param n_steps: Number of env steps
     :param seed: Seed of the generator
     :param cache_dir: Cache folder (default: ``$SB3_DIFFSUBGOAL_CACHE`` or ``~/.cache/sb3_diffsubgoal``)
-    :return: ``<cache>/datasets/<env_id>_<n_steps>_seed<seed>.npz`` (it may not exist)
+    :return: ``<cache>/datasets/<env_id>_<n_steps>_seed<seed>.npz``, or ``..._seed<seed>_v<version>.npz`` when the
+        env's generator is at a version above 1 (it may not exist)
     """
-    return os.path.join(cache_root(cache_dir), "datasets", f"{env_id}_{n_steps}_seed{seed}.npz")
+    version = find_generator(env_id).version
+    suffix = f"_v{version}" if version > 1 else ""
+    return os.path.join(cache_root(cache_dir), "datasets", f"{env_id}_{n_steps}_seed{seed}{suffix}.npz")
 
 
 def write_atomically(dataset: ObservationDataset, path: str) -> None:

@@ -28,12 +28,15 @@ class GeneratorSpec:
     :param prefix: Env ids starting with this prefix are dispatched to ``function``.
     :param function: ``function(env_id, n_steps, seed=..., keep_actions=..., progress_bar=..., [noise=...], **kwargs)``.
     :param env_ids: Env ids known to work (listed in error messages).
+    :param version: Version of what the generator produces: raised whenever a change makes it generate other data for
+        the same arguments, so that cached datasets of an older version are not taken for the new ones.
     """
 
     name: str
     prefix: str
     function: Callable[..., ObservationDataset]
     env_ids: tuple[str, ...]
+    version: int = 1
 
     def matches(self, env_id: str) -> bool:
         """
@@ -48,7 +51,9 @@ class GeneratorSpec:
 _GENERATORS: list[GeneratorSpec] = []
 
 
-def register_generator(name: str, prefix: str, function: Callable[..., ObservationDataset], env_ids: tuple[str, ...]) -> None:
+def register_generator(
+    name: str, prefix: str, function: Callable[..., ObservationDataset], env_ids: tuple[str, ...], version: int = 1
+) -> None:
     """
     Register a generator for the env ids starting with ``prefix`` (later registrations take precedence).
 
@@ -56,8 +61,9 @@ def register_generator(name: str, prefix: str, function: Callable[..., Observati
     :param prefix: Env id prefix, e.g. ``"PointMaze_"``.
     :param function: The generator function.
     :param env_ids: Env ids known to work.
+    :param version: Version of what it generates (see :class:`GeneratorSpec`).
     """
-    _GENERATORS.insert(0, GeneratorSpec(name, prefix, function, tuple(env_ids)))
+    _GENERATORS.insert(0, GeneratorSpec(name, prefix, function, tuple(env_ids), version))
 
 
 def supported_env_ids() -> list[str]:
@@ -115,4 +121,5 @@ register_generator("pointmaze", "PointMaze_", generate_pointmaze, POINTMAZE_ENV_
 register_generator("fetch", "Fetch", generate_fetch, FETCH_ENV_IDS)
 register_generator("sawyer", "SawyerReach", generate_sawyer, SAWYER_ENV_IDS)
 register_generator("kitchen", "FrankaKitchenGoal", generate_kitchen, KITCHEN_ENV_IDS)
-register_generator("antmaze", "AntMaze_", generate_antmaze, ANTMAZE_ENV_IDS)
+# version 2: the controller's actions scaled by DEFAULT_ACTION_SCALE (0.6) before the noise, for fewer flips
+register_generator("antmaze", "AntMaze_", generate_antmaze, ANTMAZE_ENV_IDS, version=2)

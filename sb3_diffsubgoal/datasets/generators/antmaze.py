@@ -1,7 +1,7 @@
 """
 Non-expert AntMaze data in the style of D4RL antmaze: the maze planner (shared with the PointMaze generator) picks
-random target cells and hands the next cell centre to the learned ant waypoint controller, whose actions get Gaussian
-noise.
+random target cells and hands the next cell centre to the learned ant waypoint controller, whose actions are scaled
+down (a gentler gait: the ant flips far less often) and get Gaussian noise.
 
 AntMaze never terminates a flipped ant, so an episode ends early when the ant flips (the flipped states are kept up
 to the flip, none after it) and the next one starts from a fresh reset.
@@ -25,6 +25,10 @@ from sb3_diffsubgoal.envs.ant_waypoint import is_flipped
 SUPPORTED_ENV_IDS = (*(f"AntMaze_{maze}-v5" for maze in ("UMaze", "Medium", "Large")), "AntMaze_Ultra-v5")
 GENERATOR_NAME = "antmaze_waypoint_controller"
 DEFAULT_NOISE = 0.2  # D4RL's antmaze noise
+# The controller's actions are multiplied by this before the noise is added. At full scale the ant flipped in 83 % of
+# AntMaze-Ultra episodes (181 of 219 in 100k steps, noise 0.2), at 0.6 in 41 % (54 of 131), reaching as many target
+# cells (docs/datasets.md, "Fewer flips": benchmarks/antmaze_data.py)
+DEFAULT_ACTION_SCALE = 0.6
 ARRIVAL_RADIUS = 0.5  # metres (cells are 4 m)
 
 
@@ -54,6 +58,7 @@ def run_ant_episode(
     rng: np.random.Generator,
     max_steps: int,
     noise: float,
+    action_scale: float = DEFAULT_ACTION_SCALE,
 ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """
     One episode: reset, then walk toward random target cells until ``max_steps`` or a flip.
@@ -64,6 +69,7 @@ def run_ant_episode(
     :param rng: Random generator (reset seed, targets, noise).
     :param max_steps: Transitions at most.
     :param noise: Standard deviation of the action noise.
+    :param action_scale: Factor on the controller's action, before the noise.
     :return: The episode arrays and counts (``targets_reached``, ``flipped``).
     """
     obs, _ = env.reset(seed=int(rng.integers(2**31)))
@@ -76,7 +82,7 @@ def run_ant_episode(
             counts["targets_reached"] += 1
             target_xy, target_cell = sample_target(planner, rng, planner.cell_of(xy[0], xy[1]))
         waypoint = planner.waypoint(xy, target_xy, target_cell)
-        action = controller.action(obs["observation"], xy, waypoint) + noise * rng.standard_normal(8)
+        action = action_scale * controller.action(obs["observation"], xy, waypoint) + noise * rng.standard_normal(8)
         action = np.clip(action, -1.0, 1.0)
         obs, *_ = env.step(action)
         xy = obs["achieved_goal"]
@@ -95,6 +101,7 @@ def generate_antmaze(
     n_steps: int,
     seed: int = 0,
     noise: float = DEFAULT_NOISE,
+    action_scale: float = DEFAULT_ACTION_SCALE,
     episode_length: int = 1000,
     keep_actions: bool = False,
     progress_bar: bool = True,
@@ -108,6 +115,8 @@ def generate_antmaze(
     :param n_steps: Number of transitions.
     :param seed: Seed of the resets, targets and noise.
     :param noise: Standard deviation of the Gaussian action noise (before clipping).
+    :param action_scale: Factor in (0, 1] on the controller's action, before the noise: below 1 the ant walks more
+        slowly and flips far less often (1 is the controller as trained).
     :param episode_length: Transitions per episode at most (episodes also end when the ant flips).
     :param keep_actions: Whether to store the actions.
     :param progress_bar: Whether to show a progress bar.
@@ -120,6 +129,8 @@ def generate_antmaze(
         raise ValueError(f"no AntMaze generator for {env_id!r}; supported: {SUPPORTED_ENV_IDS}")
     if noise < 0 or episode_length <= 0:
         raise ValueError(f"noise must be >= 0 and episode_length > 0, got noise={noise}, episode_length={episode_length}")
+    if not 0.0 < action_scale <= 1.0:
+        raise ValueError(f"action_scale must be in (0, 1], got {action_scale}")
     controller = AntWaypointController(WEIGHTS_FILE if controller_path is None else controller_path)
     env = make_antmaze_env(env_id, include_cfrc_ext_in_observation)
     planner = MazePlanner(cast(Any, env.unwrapped).maze)  # gymnasium-robotics' MazeEnv (an untyped package)
@@ -131,7 +142,7 @@ def generate_antmaze(
         with make_progress_bar(total=n_steps, disable=not progress_bar, desc=f"{env_id} data", unit="step") as progress:
             while collected < n_steps:
                 max_steps = min(episode_length, n_steps - collected)
-                episode, counts = run_ant_episode(env, planner, controller, rng, max_steps, noise)
+                episode, counts = run_ant_episode(env, planner, controller, rng, max_steps, noise, action_scale)
                 if not keep_actions:
                     del episode["actions"]
                 episodes.append(episode)
@@ -142,6 +153,7 @@ def generate_antmaze(
         env.close()
     extra: dict[str, Any] = {
         "episode_length": episode_length,
+        "action_scale": action_scale,
         "include_cfrc_ext_in_observation": include_cfrc_ext_in_observation,
         "controller_training_steps": controller.metadata.get("training_steps"),
         "targets_reached": totals["targets_reached"],
