@@ -40,12 +40,14 @@ LABELS = {
     "sac": "SB3 SAC",
     "sac_her": "SB3 SAC+HER",
     "sac_her_rnd": "SB3 SAC+HER+RND",
+    "ris": "RIS",
 }
 # What each algorithm learns from besides its own online experience
 INPUTS = {
     "diffsubgoal": "observation-only dataset ({dataset_steps} transitions; no actions, no rewards)",
     "diffsubgoal_no_dataset": "none (V and subgoal policy from its own episodes)",
     "gcsl": "none",
+    "ris": "none",
     "sac": "none",
     "sac_her": "none",
     "sac_her_rnd": "none",

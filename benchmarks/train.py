@@ -2,7 +2,8 @@
 Train one (env, algorithm, seed) cell of the benchmark and record the evaluation success rate along training.
 
 Algorithms: ``diffsubgoal``, ``diffsubgoal_no_dataset`` (no offline data: V and the subgoal policy learn from the
-agent's own episodes), ``gcsl`` (the package's GCSL, with its own learning rate 1e-3); SB3 SAC without HER (``sac``,
+agent's own episodes), ``gcsl`` (the package's GCSL, with its own learning rate 1e-3), ``ris`` (the package's RIS,
+with the authors' learning rates); SB3 SAC without HER (``sac``,
 the env's sparse reward only), with HER (``sac_her``) and with HER and the package's RND bonus (``sac_her_rnd``:
 ``RNDRewardWrapper`` around the training env; HER's relabelled transitions get the env's reward without the bonus,
 see its docstring). Every algorithm gets the same env, networks, batch size, learning starts, seed and step budget.
@@ -42,14 +43,16 @@ from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_diffsubgoal import GCSL, DiffSubgoal
+from sb3_diffsubgoal import GCSL, RIS, DiffSubgoal
 from sb3_diffsubgoal.common.evaluation import evaluate_success
 from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import cached_dataset_path, corrupt, load_dataset
 
 # diffsubgoal_no_dataset: DiffSubgoal without offline data, V and the subgoal policy learned from its own episodes
-ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "gcsl", "sac", "sac_her", "sac_her_rnd")
+ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "gcsl", "ris", "sac", "sac_her", "sac_her_rnd")
+# the algorithm class of each cell that is not SB3's SAC
+ALGORITHM_CLASSES = {"diffsubgoal": DiffSubgoal, "diffsubgoal_no_dataset": DiffSubgoal, "gcsl": GCSL, "ris": RIS}
 DIFFSUBGOAL_ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset")
 # The RND bonus weight when --rnd-coef is not given: none for DiffSubgoal (its benchmark default), the wrapper's for
 # SAC+HER+RND; the other SAC variants take none.
@@ -118,8 +121,8 @@ def build_model(args: argparse.Namespace, env):
     )
     if args.algo == "sac":
         return SAC("MultiInputPolicy", env, **common)
-    if args.algo == "gcsl":
-        return GCSL("MultiInputPolicy", env, **common)  # its own learning rate (1e-3) and hindsight-only buffer
+    if args.algo in ("gcsl", "ris"):  # their own learning rates and goal relabelling
+        return ALGORITHM_CLASSES[args.algo]("MultiInputPolicy", env, **common)
     if args.algo in ("sac_her", "sac_her_rnd"):
         return SAC(
             "MultiInputPolicy",
@@ -291,7 +294,7 @@ def main() -> None:
 
     train_env = training_env(args, env)
     rnd = train_env.rnd if isinstance(train_env, RNDRewardWrapper) else None
-    algo_class = DiffSubgoal if args.algo in DIFFSUBGOAL_ALGORITHMS else GCSL if args.algo == "gcsl" else SAC
+    algo_class = ALGORITHM_CLASSES.get(args.algo, SAC)
     if checkpoint is not None:
         checkpoint.lock()
         if args.resume:
