@@ -36,6 +36,8 @@ class LaplaceSubgoalPolicy(nn.Module):
     :param activation_fn: Activation function
     """
 
+    optimizer: th.optim.Optimizer
+
     def __init__(self, state_dim: int, goal_dim: int, net_arch: list[int], activation_fn: type[nn.Module] = nn.ReLU) -> None:
         super().__init__()
         self.state_dim = state_dim
@@ -95,8 +97,10 @@ class RISPolicy(SACMultiInputPolicy):
         state_dim = sum(flat_dim(space[key]) for key in ("observation", "achieved_goal"))
         goal_dim = flat_dim(space["desired_goal"])
         self.subgoal_policy = LaplaceSubgoalPolicy(state_dim, goal_dim, self.subgoal_net_arch, self.activation_fn)
-        self.subgoal_policy.optimizer = self.optimizer_class(  # type: ignore[assignment]
-            self.subgoal_policy.parameters(), lr=self.subgoal_learning_rate, **self.optimizer_kwargs
+        self.subgoal_policy.optimizer = self.optimizer_class(
+            self.subgoal_policy.parameters(),
+            lr=self.subgoal_learning_rate,  # type: ignore[call-arg]
+            **self.optimizer_kwargs,
         )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -114,13 +118,14 @@ class RISPolicy(SACMultiInputPolicy):
         """
         space = self.observation_space
         assert isinstance(space, spaces.Dict)
-        observation_shape = space["observation"].shape
+        observation_shape = tuple(space["observation"].shape or ())
+        goal_shape = tuple(space["desired_goal"].shape or ())
         observation_dim = flat_dim(space["observation"])
         batch = states.shape[:-1]
         return {
             "observation": states[..., :observation_dim].reshape(*batch, *observation_shape),
-            "achieved_goal": states[..., observation_dim:].reshape(*batch, *space["achieved_goal"].shape),
-            "desired_goal": goals.reshape(*batch, *space["desired_goal"].shape),
+            "achieved_goal": states[..., observation_dim:].reshape(*batch, *goal_shape),
+            "desired_goal": goals.reshape(*batch, *goal_shape),
         }
 
 

@@ -14,15 +14,16 @@ The critic's target has no entropy term. Acting, as in the paper, uses the actor
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
+from stable_baselines3.sac.policies import Actor
 from torch.nn import functional as F
 
 from sb3_diffsubgoal.common.atomic import AtomicSaves
@@ -31,7 +32,7 @@ from sb3_diffsubgoal.common.deferred_buffer import ReplayBufferOnLearn
 from sb3_diffsubgoal.common.utils import high_level_state
 from sb3_diffsubgoal.diffsubgoal.arguments import check_goal_space
 from sb3_diffsubgoal.envs import register_robotics_envs
-from sb3_diffsubgoal.ris.policies import MultiInputPolicy, RISPolicy, flat_dim
+from sb3_diffsubgoal.ris.policies import LaplaceSubgoalPolicy, MultiInputPolicy, RISPolicy, flat_dim
 
 SelfRIS = TypeVar("SelfRIS", bound="RIS")
 
@@ -133,6 +134,11 @@ class RIS(AtomicSaves, ReplayBufferOnLearn):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MultiInputPolicy": MultiInputPolicy}
     policy: RISPolicy
+    actor: Actor
+    actor_target: Actor
+    critic: ContinuousCritic
+    critic_target: ContinuousCritic
+    subgoal_policy: LaplaceSubgoalPolicy
 
     def __init__(
         self,
@@ -289,15 +295,15 @@ class RIS(AtomicSaves, ReplayBufferOnLearn):
         metrics["subgoal_advantage_positive"] = []
         for _ in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            observations, goals = data.observations, data.observations["desired_goal"].flatten(1).float()
+            observations = cast(dict[str, th.Tensor], data.observations)
+            next_observations = cast(dict[str, th.Tensor], data.next_observations)
+            goals = observations["desired_goal"].flatten(1).float()
             discounts = data.discounts if data.discounts is not None else self.gamma
 
             # Critics: a SAC backup without the entropy term
             with th.no_grad():
-                next_actions, _ = self.actor.action_log_prob(data.next_observations)
-                next_q = (
-                    th.cat(self.critic_target(data.next_observations, next_actions), dim=1).min(dim=1, keepdim=True).values
-                )
+                next_actions, _ = self.actor.action_log_prob(next_observations)
+                next_q = th.cat(self.critic_target(next_observations, next_actions), dim=1).min(dim=1, keepdim=True).values
                 target_q = data.rewards + (1 - data.dones) * discounts * next_q
             critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in self.critic(observations, data.actions))
             assert isinstance(critic_loss, th.Tensor)
