@@ -123,6 +123,11 @@ GRIDS = {
     "pointmaze_large": Grid(
         envs=("PointMaze_Large-v3",), algos=("diffsubgoal", "gcsl", "sac_her", "sac_her_rnd", "sac"), seeds=(0, 1, 2)
     ),
+    # The cells of pointmaze_large that matter most first, with the baselines RIS and ExPLORe (issue 11), two seeds,
+    # into the same results folder (a cell done by either grid is reused by the other)
+    "pointmaze_large_core": Grid(
+        envs=("PointMaze_Large-v3",), algos=("diffsubgoal", "sac_her", "gcsl", "ris", "explore"), seeds=(0, 1)
+    ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
     # What V and the subgoal policy learned from the agent's own episodes buy, against SAC+HER

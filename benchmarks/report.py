@@ -41,16 +41,18 @@ LABELS = {
     "sac_her": "SB3 SAC+HER",
     "sac_her_rnd": "SB3 SAC+HER+RND",
     "ris": "RIS",
+    "explore": "ExPLORe",
 }
 # What each algorithm learns from besides its own online experience
 INPUTS = {
     "diffsubgoal": "observation-only dataset ({dataset_steps} transitions; no actions, no rewards)",
     "diffsubgoal_no_dataset": "none (V and subgoal policy from its own episodes)",
     "gcsl": "none",
-    "ris": "none",
     "sac": "none",
     "sac_her": "none",
     "sac_her_rnd": "none",
+    "ris": "none",
+    "explore": "dataset with actions ({dataset_steps} transitions; rewards from hindsight goals + RND bonus)",
 }
 MARKER = re.compile(r"<!-- table:(?P<name>[\w.-]+) -->\n(?P<body>.*?)<!-- /table -->", re.DOTALL)
 REPO = Path(__file__).resolve().parent.parent

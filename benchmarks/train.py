@@ -3,7 +3,8 @@ Train one (env, algorithm, seed) cell of the benchmark and record the evaluation
 
 Algorithms: ``diffsubgoal``, ``diffsubgoal_no_dataset`` (no offline data: V and the subgoal policy learn from the
 agent's own episodes), ``gcsl`` (the package's GCSL, with its own learning rate 1e-3), ``ris`` (the package's RIS,
-with the authors' learning rates); SB3 SAC without HER (``sac``,
+with the authors' learning rates), ``explore`` (the package's ExPLORe on the DiffSubgoal cell's dataset, the same
+trajectories with their actions); SB3 SAC without HER (``sac``,
 the env's sparse reward only), with HER (``sac_her``) and with HER and the package's RND bonus (``sac_her_rnd``:
 ``RNDRewardWrapper`` around the training env; HER's relabelled transitions get the env's reward without the bonus,
 see its docstring). Every algorithm gets the same env, networks, batch size, learning starts, seed and step budget.
@@ -43,20 +44,22 @@ from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_diffsubgoal import GCSL, RIS, DiffSubgoal
+from sb3_diffsubgoal import GCSL, RIS, DiffSubgoal, ExPLORe
 from sb3_diffsubgoal.common.evaluation import evaluate_success
 from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import cached_dataset_path, corrupt, load_dataset
+from sb3_diffsubgoal.datasets import ObservationDataset, cached_dataset_path, corrupt, generate_dataset, load_dataset
+from sb3_diffsubgoal.datasets.cache import cache_file, write_atomically
 
 # diffsubgoal_no_dataset: DiffSubgoal without offline data, V and the subgoal policy learned from its own episodes
-ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "gcsl", "ris", "sac", "sac_her", "sac_her_rnd")
+ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "explore", "gcsl", "ris", "sac", "sac_her", "sac_her_rnd")
 # the algorithm class of each cell that is not SB3's SAC
-ALGORITHM_CLASSES = {"diffsubgoal": DiffSubgoal, "diffsubgoal_no_dataset": DiffSubgoal, "gcsl": GCSL, "ris": RIS}
+ALGORITHM_CLASSES = {"diffsubgoal": DiffSubgoal, "diffsubgoal_no_dataset": DiffSubgoal, "explore": ExPLORe, "gcsl": GCSL,
+                     "ris": RIS}  # fmt: skip
 DIFFSUBGOAL_ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset")
 # The RND bonus weight when --rnd-coef is not given: none for DiffSubgoal (its benchmark default), the wrapper's for
 # SAC+HER+RND; the other SAC variants take none.
-DEFAULT_RND_COEF = {"sac_her_rnd": 0.1}
+DEFAULT_RND_COEF = {"sac_her_rnd": 0.1, "explore": 0.1}
 
 
 PARENT_PID_VARIABLE = "BENCHMARK_PARENT_PID"  # set by grid.py: the worker this run must not outlive
@@ -91,7 +94,8 @@ SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_k
 
 def settings(args: argparse.Namespace) -> dict:
     """What this run measures, the budget aside: the measured arguments and the effective RND weight."""
-    keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if args.algo in DIFFSUBGOAL_ALGORITHMS else ())
+    dataset_args = ("dataset_steps",) if args.algo == "explore" else ()  # ExPLORe's prior data
+    keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if args.algo in DIFFSUBGOAL_ALGORITHMS else dataset_args)
     values = {key: getattr(args, key, SETTINGS_BEFORE_THEY_EXISTED.get(key)) for key in keys}
     return {**values, "rnd_coef": rnd_coef(args)}
 
@@ -109,6 +113,20 @@ def pretrained_path(args: argparse.Namespace) -> Path:
     return Path(args.pretrained_dir) / f"{name}_w{args.net_width}x{args.net_depth}_b{args.batch_size}.zip"
 
 
+def prior_dataset(args: argparse.Namespace, env) -> ObservationDataset:
+    """
+    ExPLORe's prior data: the trajectories of the DiffSubgoal cell with the same seed (same generator, seed and size),
+    with their actions, kept in ``<out-dir>/datasets/`` next to the action-free file.
+    """
+    path = Path(cache_file(args.env, args.dataset_steps, 1000 + args.seed, cache_dir=args.out_dir))  # not generated
+    with_actions = path.with_name(path.stem + "_actions.npz")
+    if with_actions.exists():
+        return load_dataset(with_actions, env=env)
+    dataset = generate_dataset(args.env, args.dataset_steps, seed=1000 + args.seed, keep_actions=True, progress_bar=False)
+    write_atomically(dataset, str(with_actions))
+    return dataset
+
+
 def build_model(args: argparse.Namespace, env):
     common = dict(
         learning_starts=args.learning_starts,
@@ -123,6 +141,8 @@ def build_model(args: argparse.Namespace, env):
         return SAC("MultiInputPolicy", env, **common)
     if args.algo in ("gcsl", "ris"):  # their own learning rates and goal relabelling
         return ALGORITHM_CLASSES[args.algo]("MultiInputPolicy", env, **common)
+    if args.algo == "explore":
+        return ExPLORe("MultiInputPolicy", env, prior_dataset=prior_dataset(args, env), rnd_coef=rnd_coef(args), **common)
     if args.algo in ("sac_her", "sac_her_rnd"):
         return SAC(
             "MultiInputPolicy",
@@ -204,13 +224,16 @@ class Checkpoint:
         self.staging.rename(self.folder)  # the complete checkpoint appears in one rename
         shutil.rmtree(self.previous, ignore_errors=True)
 
-    def load(self, algo_class, env, rnd: RND | None = None):
-        """The newest complete checkpoint as ``(model, curve, timings)`` (``rnd`` gets its saved state), or None."""
+    def load(self, algo_class, env, rnd: RND | None = None, **load_kwargs):
+        """
+        The newest complete checkpoint as ``(model, curve, timings)`` (``rnd`` gets its saved state), or None;
+        ``load_kwargs`` go to the algorithm's ``load`` (ExPLORe's ``prior_dataset``).
+        """
         folder = self.folder if self.folder.exists() else self.previous
         if not (folder / "state.json").exists():
             return None
         state = json.loads((folder / "state.json").read_text())
-        model = algo_class.load(folder / "model.zip", env=env, device="cpu")
+        model = algo_class.load(folder / "model.zip", env=env, device="cpu", **load_kwargs)
         model.load_replay_buffer(folder / "replay_buffer.pkl")
         if rnd is not None:
             saved = th.load(folder / "rnd.pt")
@@ -299,7 +322,8 @@ def main() -> None:
         checkpoint.lock()
         if args.resume:
             checkpoint.check_settings(settings(args), args.steps)
-    restored = checkpoint.load(algo_class, train_env, rnd) if args.resume and checkpoint else None
+    load_kwargs = {"prior_dataset": prior_dataset(args, train_env)} if args.algo == "explore" else {}
+    restored = checkpoint.load(algo_class, train_env, rnd, **load_kwargs) if args.resume and checkpoint else None
     if restored is not None:
         model, curve, timings = restored
         pretrain_seconds, train_seconds = timings["pretrain_seconds"], timings["train_seconds"]

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
@@ -143,3 +144,12 @@ def high_level_state(observation: Mapping[str, Any]) -> Any:
     if isinstance(parts[0], th.Tensor):
         return th.cat([part.flatten(1).float() for part in parts], dim=1)
     return np.concatenate([np.asarray(part).reshape(len(part), -1) for part in parts], axis=1)
+
+
+def flat_dim(space: spaces.Space) -> int:
+    """
+    :param space: A ``Box`` space (or any space with a shape)
+    :return: The number of entries of one flattened element
+    """
+    assert space.shape is not None, f"{space} has no shape"
+    return int(np.prod(space.shape))

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import create_mlp
@@ -16,13 +15,9 @@ from stable_baselines3.sac.policies import Actor
 from stable_baselines3.sac.policies import MultiInputPolicy as SACMultiInputPolicy
 from torch import nn
 
+from sb3_diffsubgoal.common.utils import flat_dim
+
 LOG_SCALE_MIN, LOG_SCALE_MAX = -20.0, 2.0  # bounds of the high-level policy's log scale (as the actor's log std)
-
-
-def flat_dim(space: spaces.Space) -> int:
-    """:return: The number of entries of one (flattened) element of a ``Box`` space."""
-    assert space.shape is not None
-    return int(np.prod(space.shape))
 
 
 class LaplaceSubgoalPolicy(nn.Module):

@@ -29,10 +29,10 @@ from torch.nn import functional as F
 from sb3_diffsubgoal.common.atomic import AtomicSaves
 from sb3_diffsubgoal.common.buffers import DiffSubgoalHerReplayBuffer
 from sb3_diffsubgoal.common.deferred_buffer import ReplayBufferOnLearn
-from sb3_diffsubgoal.common.utils import high_level_state
+from sb3_diffsubgoal.common.utils import flat_dim, high_level_state
 from sb3_diffsubgoal.diffsubgoal.arguments import check_goal_space
 from sb3_diffsubgoal.envs import register_robotics_envs
-from sb3_diffsubgoal.ris.policies import LaplaceSubgoalPolicy, MultiInputPolicy, RISPolicy, flat_dim
+from sb3_diffsubgoal.ris.policies import LaplaceSubgoalPolicy, MultiInputPolicy, RISPolicy
 
 SelfRIS = TypeVar("SelfRIS", bound="RIS")
 

@@ -25,9 +25,9 @@ from sb3_diffsubgoal.envs.ant_waypoint import is_flipped
 SUPPORTED_ENV_IDS = (*(f"AntMaze_{maze}-v5" for maze in ("UMaze", "Medium", "Large")), "AntMaze_Ultra-v5")
 GENERATOR_NAME = "antmaze_waypoint_controller"
 DEFAULT_NOISE = 0.2  # D4RL's antmaze noise
-# The controller's actions are multiplied by this before the noise is added. At full scale the ant flipped in 83 % of
-# AntMaze-Ultra episodes (181 of 219 in 100k steps, noise 0.2), at 0.6 in 41 % (54 of 131), reaching as many target
-# cells (docs/datasets.md, "Fewer flips": benchmarks/antmaze_data.py)
+# The controller's actions are multiplied by this before the noise is added. At full scale 79-86 % of the episodes
+# ended in a flip (AntMaze-Ultra: 177 of 215 in 100k steps, noise 0.2), at 0.6 31-43 % (Ultra: 56 of 132), the ant
+# walking 17-20 % less far per step (docs/datasets.md, "Fewer flips": benchmarks/antmaze_data.py)
 DEFAULT_ACTION_SCALE = 0.6
 ARRIVAL_RADIUS = 0.5  # metres (cells are 4 m)
 
