@@ -42,6 +42,10 @@ LABELS = {
     "sac_her_rnd": "SB3 SAC+HER+RND",
     "ris": "RIS",
     "explore": "ExPLORe",
+    "awac": "AWAC (d3rlpy)",
+    "iql": "IQL (d3rlpy)",
+    "cql": "CQL (d3rlpy)",
+    "calql": "Cal-QL (d3rlpy)",
 }
 # What each algorithm learns from besides its own online experience
 INPUTS = {
@@ -53,6 +57,10 @@ INPUTS = {
     "sac_her_rnd": "none",
     "ris": "none",
     "explore": "dataset with actions ({dataset_steps} transitions; rewards from hindsight goals + RND bonus)",
+    **dict.fromkeys(
+        ("awac", "iql", "cql", "calql"),
+        "dataset with actions and hindsight rewards ({dataset_steps} transitions), {pretrain_steps} offline updates",
+    ),
 }
 MARKER = re.compile(r"<!-- table:(?P<name>[\w.-]+) -->\n(?P<body>.*?)<!-- /table -->", re.DOTALL)
 REPO = Path(__file__).resolve().parent.parent

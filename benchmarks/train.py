@@ -3,9 +3,10 @@ Train one (env, algorithm, seed) cell of the benchmark and record the evaluation
 
 Algorithms: ``diffsubgoal``, ``diffsubgoal_no_dataset`` (no offline data: V and the subgoal policy learn from the
 agent's own episodes), ``gcsl`` (the package's GCSL, with its own learning rate 1e-3), ``ris`` (the package's RIS,
-with the authors' learning rates), ``explore`` (the package's ExPLORe on the DiffSubgoal cell's dataset, the same
-trajectories with their actions); SB3 SAC without HER (``sac``,
-the env's sparse reward only), with HER (``sac_her``) and with HER and the package's RND bonus (``sac_her_rnd``:
+with the authors' learning rates), ``explore`` (the package's ExPLORe on the DiffSubgoal cell's trajectories with
+their actions), ``awac`` / ``iql`` / ``cql`` / ``calql`` (d3rlpy's, offline on the same trajectories with their
+actions and hindsight rewards, then online; not checkpointed); SB3 SAC without HER (``sac``, the env's sparse reward
+only), with HER (``sac_her``) and with HER and the package's RND bonus (``sac_her_rnd``:
 ``RNDRewardWrapper`` around the training env; HER's relabelled transitions get the env's reward without the bonus,
 see its docstring). Every algorithm gets the same env, networks, batch size, learning starts, seed and step budget.
 Envs: PointMaze by default; any env with a dataset generator.
@@ -50,9 +51,14 @@ from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import ObservationDataset, cached_dataset_path, corrupt, generate_dataset, load_dataset
 from sb3_diffsubgoal.datasets.cache import cache_file, write_atomically
+from sb3_diffsubgoal.offline_to_online import OfflineToOnline
 
 # diffsubgoal_no_dataset: DiffSubgoal without offline data, V and the subgoal policy learned from its own episodes
-ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "explore", "gcsl", "ris", "sac", "sac_her", "sac_her_rnd")
+# d3rlpy's offline-to-online learners (sb3_diffsubgoal.offline_to_online), pretrained for --pretrain-steps on the
+# DiffSubgoal cell's trajectories with their actions and hindsight rewards; these cells do not checkpoint
+D3RLPY_ALGORITHMS = ("awac", "iql", "cql", "calql")
+ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "explore", "gcsl", "ris", "sac", "sac_her", "sac_her_rnd",
+              *D3RLPY_ALGORITHMS)  # fmt: skip
 # the algorithm class of each cell that is not SB3's SAC
 ALGORITHM_CLASSES = {"diffsubgoal": DiffSubgoal, "diffsubgoal_no_dataset": DiffSubgoal, "explore": ExPLORe, "gcsl": GCSL,
                      "ris": RIS}  # fmt: skip
@@ -94,7 +100,8 @@ SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_k
 
 def settings(args: argparse.Namespace) -> dict:
     """What this run measures, the budget aside: the measured arguments and the effective RND weight."""
-    dataset_args = ("dataset_steps",) if args.algo == "explore" else ()  # ExPLORe's prior data
+    dataset_args = {"explore": ("dataset_steps",), **dict.fromkeys(D3RLPY_ALGORITHMS, ("dataset_steps", "pretrain_steps"))}
+    dataset_args = dataset_args.get(args.algo, ())  # what the prior data and the offline phase were
     keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if args.algo in DIFFSUBGOAL_ALGORITHMS else dataset_args)
     values = {key: getattr(args, key, SETTINGS_BEFORE_THEY_EXISTED.get(key)) for key in keys}
     return {**values, "rnd_coef": rnd_coef(args)}
@@ -127,6 +134,26 @@ def prior_dataset(args: argparse.Namespace, env) -> ObservationDataset:
     return dataset
 
 
+class OfflineToOnlineCell:
+    """A d3rlpy learner with the two methods of an SB3 model the run loop uses (``learn`` in chunks, ``predict``)."""
+
+    def __init__(self, args: argparse.Namespace, env) -> None:
+        self.learner = OfflineToOnline(args.algo, env, prior_dataset(args, env), net_arch=(args.net_width,) * args.net_depth,
+                                       batch_size=args.batch_size, seed=args.seed)  # fmt: skip
+        self.env, self.pretrain_steps, self.num_timesteps = env, args.pretrain_steps, 0
+
+    def learn(self, total_timesteps: int, reset_num_timesteps: bool = True) -> None:
+        """0 steps: the offline phase; otherwise that many online steps (d3rlpy resets the env at each call)."""
+        if total_timesteps == 0:
+            self.learner.pretrain(self.pretrain_steps)
+        else:
+            self.learner.finetune(self.env, total_timesteps)
+        self.num_timesteps += total_timesteps
+
+    def predict(self, *args, **kwargs):
+        return self.learner.predict(*args, **kwargs)
+
+
 def build_model(args: argparse.Namespace, env):
     common = dict(
         learning_starts=args.learning_starts,
@@ -141,6 +168,8 @@ def build_model(args: argparse.Namespace, env):
         return SAC("MultiInputPolicy", env, **common)
     if args.algo in ("gcsl", "ris"):  # their own learning rates and goal relabelling
         return ALGORITHM_CLASSES[args.algo]("MultiInputPolicy", env, **common)
+    if args.algo in D3RLPY_ALGORITHMS:
+        return OfflineToOnlineCell(args, env)
     if args.algo == "explore":
         return ExPLORe("MultiInputPolicy", env, prior_dataset=prior_dataset(args, env), rnd_coef=rnd_coef(args), **common)
     if args.algo in ("sac_her", "sac_her_rnd"):
@@ -314,6 +343,9 @@ def main() -> None:
     eval_env = Monitor(make_goal_env(args.env, **env_kwargs))
     run_name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}"
     checkpoint = Checkpoint(os.path.join(args.checkpoint_dir, run_name)) if args.checkpoint_dir else None
+    if checkpoint is not None and args.algo in D3RLPY_ALGORITHMS:
+        print(f"{args.algo}: d3rlpy cells are not checkpointed; {run_name} runs from the start", flush=True)
+        checkpoint = None
 
     train_env = training_env(args, env)
     rnd = train_env.rnd if isinstance(train_env, RNDRewardWrapper) else None
