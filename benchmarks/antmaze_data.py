@@ -46,7 +46,7 @@ def data_statistics(env_id: str, n_steps: int, seed: int, action_scale: float) -
     visited = {layout.xy_to_cell(x, y) for x, y in goals}
     free_cells = int(layout.free.sum())
     return {
-        "env_id": env_id,
+        "env": env_id,
         "action_scale": action_scale,
         "steps": n_steps,
         "seed": seed,
@@ -69,9 +69,9 @@ def markdown_table(results: list[dict]) -> str:
         " | metres walked per 1000 steps | free cells visited |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for r in sorted(results, key=lambda r: (SUPPORTED_ENV_IDS.index(r["env_id"]), -r["action_scale"])):
+    for r in sorted(results, key=lambda r: (SUPPORTED_ENV_IDS.index(r["env"]), -r["action_scale"])):
         lines.append(
-            f"| {r['env_id']} | {r['action_scale']:g} | {r['steps']:,} ({r['episodes']}) | {r['flipped_episodes']}"
+            f"| {r['env']} | {r['action_scale']:g} | {r['steps']:,} ({r['episodes']}) | {r['flipped_episodes']}"
             f" ({100 * r['flipped_share']:.0f} %) | {r['mean_episode_length']:.0f} | {r['targets_reached']}"
             f" | {r['metres_walked_per_1000_steps']:.0f} | {100 * r['free_cells_visited']:.0f} % |"
         )
@@ -92,17 +92,16 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)
     output = Path(args.output)
-    results = json.loads(output.read_text()) if output.exists() else []
+    results = json.loads(output.read_text()) if output.exists() else {}  # by "<env> action_scale=<scale>"
     if args.table:
-        print(markdown_table(results))
+        print(markdown_table(list(results.values())))
         return
     for env_id in args.envs:
         for scale in args.scales:
             result = data_statistics(env_id, args.steps, args.seed, scale)
             result["provenance"] = provenance(sys.orig_argv, other_load=args.other_load)
             print(json.dumps({k: v for k, v in result.items() if k != "provenance"}), flush=True)
-            same = (env_id, scale, args.steps, args.seed)
-            results = [r for r in results if (r["env_id"], r["action_scale"], r["steps"], r["seed"]) != same] + [result]
+            results[f"{env_id} action_scale={scale:g} steps={args.steps} seed={args.seed}"] = result
             output.parent.mkdir(parents=True, exist_ok=True)
             output.write_text(json.dumps(results, indent=1))
 
