@@ -128,6 +128,10 @@ GRIDS = {
     "pointmaze_large_core": Grid(
         envs=("PointMaze_Large-v3",), algos=("diffsubgoal", "sac_her", "gcsl", "ris", "explore"), seeds=(0, 1)
     ),
+    # d3rlpy's offline-to-online learners on the same maze and data (issue 11; not checkpointed: a killed cell restarts)
+    "pointmaze_large_offline_to_online": Grid(
+        envs=("PointMaze_Large-v3",), algos=("awac", "iql", "cql", "calql"), seeds=(0, 1)
+    ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
     # What V and the subgoal policy learned from the agent's own episodes buy, against SAC+HER

@@ -438,6 +438,7 @@ COMPARISONS = {
     "no_dataset": "no_dataset",
     "sac_her_zoo": "fetchreach_sac_her_zoo",
     "no_subgoals": "fetchreach_no_subgoals",
+    "maze": "pointmaze_large",
 }
 
 # Re-runs of committed runs with newer code: section name -> results subfolder
