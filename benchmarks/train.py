@@ -138,8 +138,10 @@ class OfflineToOnlineCell:
     """A d3rlpy learner with the two methods of an SB3 model the run loop uses (``learn`` in chunks, ``predict``)."""
 
     def __init__(self, args: argparse.Namespace, env) -> None:
+        # --algo-kwargs go to the d3rlpy config; --learning-starts is not used (updates start at once, on the offline data)
         self.learner = OfflineToOnline(args.algo, env, prior_dataset(args, env), net_arch=(args.net_width,) * args.net_depth,
-                                       batch_size=args.batch_size, seed=args.seed)  # fmt: skip
+                                       batch_size=args.batch_size, seed=args.seed,
+                                       config_kwargs=json.loads(args.algo_kwargs))  # fmt: skip
         self.env, self.pretrain_steps, self.num_timesteps = env, args.pretrain_steps, 0
 
     def learn(self, total_timesteps: int, reset_num_timesteps: bool = True) -> None:
@@ -166,8 +168,11 @@ def build_model(args: argparse.Namespace, env):
     )
     if args.algo == "sac":
         return SAC("MultiInputPolicy", env, **common)
-    if args.algo in ("gcsl", "ris"):  # their own learning rates and goal relabelling
-        return ALGORITHM_CLASSES[args.algo]("MultiInputPolicy", env, **common)
+    if args.algo == "gcsl":  # its own learning rate and goal relabelling
+        return GCSL("MultiInputPolicy", env, **common)
+    if args.algo == "ris":  # its own learning rates and goal relabelling; the high-level policy as wide as the rest
+        common["policy_kwargs"]["subgoal_net_arch"] = [args.net_width] * args.net_depth
+        return RIS("MultiInputPolicy", env, **common)
     if args.algo in D3RLPY_ALGORITHMS:
         return OfflineToOnlineCell(args, env)
     if args.algo == "explore":
@@ -316,7 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--dataset-steps", type=int, default=200_000)
     parser.add_argument("--pretrain-steps", type=int, default=10_000)
     parser.add_argument("--subgoal-steps", type=int, default=25)
-    parser.add_argument("--rnd-coef", type=float, default=None, help="RND bonus weight (default: 0.1 for sac_her_rnd, else 0)")
+    parser.add_argument(
+        "--rnd-coef", type=float, default=None, help="RND bonus weight (default: 0.1 for sac_her_rnd and explore, else 0)"
+    )
     parser.add_argument("--guidance-goal", choices=["pursued_subgoal", "relabelled_goal"], default="pursued_subgoal")
     parser.add_argument("--algo-kwargs", default="{}", type=json_object, help="JSON dict of constructor arguments")
     parser.add_argument("--corrupt", default=None, choices=["mini", "incomplete", "noisy", "unsuccess"],
@@ -354,7 +361,8 @@ def main() -> None:
         checkpoint.lock()
         if args.resume:
             checkpoint.check_settings(settings(args), args.steps)
-    load_kwargs = {"prior_dataset": prior_dataset(args, train_env)} if args.algo == "explore" else {}
+    resuming = args.resume and checkpoint is not None
+    load_kwargs = {"prior_dataset": prior_dataset(args, train_env)} if args.algo == "explore" and resuming else {}
     restored = checkpoint.load(algo_class, train_env, rnd, **load_kwargs) if args.resume and checkpoint else None
     if restored is not None:
         model, curve, timings = restored

@@ -123,6 +123,10 @@ def test_save_load_keeps_the_rnd_and_needs_the_prior_data_again(trained, prior_d
     resumed = ExPLORe.load(tmp_path / "explore", env=make_env(), prior_dataset=prior_data)
     resumed.load_replay_buffer(tmp_path / "buffer")
     assert resumed.replay_buffer.rnd is resumed.rnd and resumed.replay_buffer.size() == trained.replay_buffer.size()
+    assert resumed.replay_buffer.prior is resumed._prior  # not from the pickle, which leaves the prior data out
+    import pickle
+
+    assert pickle.loads(pickle.dumps(trained.replay_buffer)).prior is None
     resumed.learn(40, reset_num_timesteps=False)
     assert resumed.num_timesteps == trained.num_timesteps + 40
 

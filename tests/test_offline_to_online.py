@@ -101,3 +101,15 @@ def test_pretrain_finetune_and_predict(algorithm, prior_data):
 def test_unknown_algorithm(prior_data):
     with pytest.raises(ValueError, match=r"algorithm must be one of \('awac', 'iql', 'cql', 'calql'\), got 'td3'"):
         OfflineToOnline("td3", make_env(), prior_data)
+
+
+def test_episodes_cut_short_get_the_return_of_never_reaching(prior_data):
+    """Cal-QL's Monte-Carlo bound: a truncated episode that never reached its goal is worth -1 / (1 - gamma)."""
+    model = OfflineToOnline("calql", make_env(), prior_data, net_arch=(16,), batch_size=32, n_transitions=500)
+    model.finetune(make_env(), 30)  # 30 steps of a 50-step episode, cut by the end of the call
+    online = model.buffer.episodes[-1]
+    assert not online.terminated and np.all(online.rewards == -1.0)
+    picked = model.buffer.transition_picker(online, 0)
+    np.testing.assert_allclose(picked.rewards_to_go, [[-100.0]])
+    offline = model.offline_data.episodes[0]  # ends at its goal: its own rewards
+    np.testing.assert_array_equal(model.buffer.transition_picker(offline, 0).rewards_to_go, offline.rewards)

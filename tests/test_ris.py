@@ -199,3 +199,12 @@ def test_arguments_are_checked():
         RIS("MultiInputPolicy", make_env(), kl_coef=0)
     with pytest.raises(ValueError, match="n_prior_subgoals and target_update_interval must be >= 1, got 0 and 1"):
         RIS("MultiInputPolicy", make_env(), n_prior_subgoals=0)
+
+
+def test_several_envs_and_no_vec_normalize():
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    model = RIS("MultiInputPolicy", DummyVecEnv([make_env, make_env]), **{**TINY_RIS, "learning_starts": 120}).learn(160)
+    assert model.num_timesteps == 160 and np.isfinite(model.logger.name_to_value["train/actor_loss"])
+    with pytest.raises(ValueError, match="RIS does not support VecNormalize"):
+        RIS("MultiInputPolicy", VecNormalize(DummyVecEnv([make_env])), **TINY_RIS).learn(10)

@@ -139,7 +139,8 @@ class ExPLOReReplayBuffer(DiffSubgoalHerReplayBuffer):
 
     def __getstate__(self) -> dict[str, Any]:
         state = super().__getstate__()
-        state["rnd"] = None  # the RND module is saved with the model; the algorithm attaches it again
+        # the RND module is saved with the model and the prior data are the user's: the algorithm attaches both again
+        state["rnd"] = state["prior"] = None
         return state
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> GoalReplayBufferSamples:  # type: ignore[override]

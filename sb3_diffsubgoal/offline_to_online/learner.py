@@ -89,6 +89,8 @@ class OfflineToOnline:
     :param buffer_size: Online rows kept beside the offline ones (first in, first out)
     :param seed: Seed of the relabelling and of d3rlpy
     :param device: d3rlpy's device ("cpu:0", "cuda:0", ...)
+    :param config_kwargs: More arguments of the d3rlpy config (e.g. ``{"expectile": 0.9}`` for IQL); an unknown one is
+        d3rlpy's error
     :param verbose: 0: d3rlpy logs warnings only (it logs through structlog, configured here for the process),
         1: d3rlpy's info messages too
     """
@@ -106,6 +108,7 @@ class OfflineToOnline:
         seed: int = 0,
         device: str = "cpu:0",
         verbose: int = 0,
+        config_kwargs: dict[str, Any] | None = None,
     ) -> None:
         import d3rlpy  # an optional dependency: pip install "sb3-diffsubgoal[offline-to-online]"
         import structlog
@@ -128,14 +131,26 @@ class OfflineToOnline:
         if algorithm == "iql":
             encoders["value_encoder_factory"] = encoder
         self.algorithm = algorithm
-        self.algo = configs[algorithm](batch_size=batch_size, gamma=gamma, **encoders).create(device=device)
+        self.algo = configs[algorithm](batch_size=batch_size, gamma=gamma, **encoders, **(config_kwargs or {})).create(
+            device=device
+        )
         rows = hindsight_segments(dataset, goal_reached_test(env), n_transitions, seed)
+        # Cal-QL bounds Q below by the Monte-Carlo return of the rest of the episode. An episode cut short (time limit,
+        # the end of a fit_online call) without reaching the goal gets the return of never reaching it, -1 / (1 - gamma),
+        # instead of its partial sum; episodes that reach the goal (all offline segments) keep their own return.
+        picker = d3rlpy.dataset.SparseRewardTransitionPicker(failure_return=-1.0 / (1.0 - gamma), step_reward=-1.0)
         self.offline_data = d3rlpy.dataset.MDPDataset(
-            rows.observations, rows.actions, rows.rewards, rows.terminals, action_space=d3rlpy.ActionSpace.CONTINUOUS
+            rows.observations,
+            rows.actions,
+            rows.rewards,
+            rows.terminals,
+            action_space=d3rlpy.ActionSpace.CONTINUOUS,
+            transition_picker=picker,
         )
         self.buffer = d3rlpy.dataset.ReplayBuffer(  # the offline rows stay while the online ones fit in buffer_size
-            d3rlpy.dataset.FIFOBuffer(buffer_size + len(rows.rewards)), episodes=self.offline_data.episodes
-        )
+            d3rlpy.dataset.FIFOBuffer(buffer_size + len(rows.rewards)), episodes=self.offline_data.episodes,
+            transition_picker=picker,
+        )  # fmt: skip
         self.offline_steps = 0
         self.online_steps = 0
 

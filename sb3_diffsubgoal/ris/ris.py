@@ -205,6 +205,7 @@ class RIS(AtomicSaves, ReplayBufferOnLearn):
             seed=seed,
             sde_support=False,
             supported_action_spaces=(spaces.Box,),
+            support_multi_env=True,
         )
         self.kl_coef = kl_coef
         self.subgoal_temperature = subgoal_temperature
@@ -350,6 +351,14 @@ class RIS(AtomicSaves, ReplayBufferOnLearn):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         for name, values in metrics.items():
             self.logger.record(f"train/{name}", th.stack(values).mean().item())
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        if self._vec_normalize_env is not None:
+            raise ValueError(
+                "RIS does not support VecNormalize: a subgoal's achieved-goal part becomes a desired goal, and VecNormalize "
+                "normalises the two keys with different statistics; remove VecNormalize."
+            )
+        return super()._setup_learn(*args, **kwargs)
 
     def learn(
         self: SelfRIS,
