@@ -128,7 +128,7 @@ GRIDS = {
     "pointmaze_large_core": Grid(
         envs=("PointMaze_Large-v3",), algos=("diffsubgoal", "sac_her", "gcsl", "ris", "explore"), seeds=(0, 1)
     ),
-    # d3rlpy's offline-to-online learners on the same maze and data (issue 11; not checkpointed: a killed cell restarts)
+    # d3rlpy's offline-to-online learners on the same maze and data (issue 11)
     "pointmaze_large_offline_to_online": Grid(
         envs=("PointMaze_Large-v3",), algos=("awac", "iql", "cql", "calql"), seeds=(0, 1)
     ),

@@ -5,7 +5,7 @@ Algorithms: ``diffsubgoal``, ``diffsubgoal_no_dataset`` (no offline data: V and 
 agent's own episodes), ``gcsl`` (the package's GCSL, with its own learning rate 1e-3), ``ris`` (the package's RIS,
 with the authors' learning rates), ``explore`` (the package's ExPLORe on the DiffSubgoal cell's trajectories with
 their actions), ``awac`` / ``iql`` / ``cql`` / ``calql`` (d3rlpy's, offline on the same trajectories with their
-actions and hindsight rewards, then online; not checkpointed); SB3 SAC without HER (``sac``, the env's sparse reward
+actions and hindsight rewards, then online); SB3 SAC without HER (``sac``, the env's sparse reward
 only), with HER (``sac_her``) and with HER and the package's RND bonus (``sac_her_rnd``:
 ``RNDRewardWrapper`` around the training env; HER's relabelled transitions get the env's reward without the bonus,
 see its docstring). Every algorithm gets the same env, networks, batch size, learning starts, seed and step budget.
@@ -55,7 +55,7 @@ from sb3_diffsubgoal.offline_to_online import OfflineToOnline
 
 # diffsubgoal_no_dataset: DiffSubgoal without offline data, V and the subgoal policy learned from its own episodes
 # d3rlpy's offline-to-online learners (sb3_diffsubgoal.offline_to_online), pretrained for --pretrain-steps on the
-# DiffSubgoal cell's trajectories with their actions and hindsight rewards; these cells do not checkpoint
+# DiffSubgoal cell's trajectories with their actions and hindsight rewards
 D3RLPY_ALGORITHMS = ("awac", "iql", "cql", "calql")
 ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "explore", "gcsl", "ris", "sac", "sac_her", "sac_her_rnd",
               *D3RLPY_ALGORITHMS)  # fmt: skip
@@ -135,14 +135,22 @@ def prior_dataset(args: argparse.Namespace, env) -> ObservationDataset:
 
 
 class OfflineToOnlineCell:
-    """A d3rlpy learner with the two methods of an SB3 model the run loop uses (``learn`` in chunks, ``predict``)."""
+    """
+    A d3rlpy learner with the methods of an SB3 model that the run loop and :class:`Checkpoint` use (``learn`` in
+    chunks, ``predict``, ``num_timesteps``, ``save`` / ``load`` and the replay-buffer pair, which keeps the online
+    episodes: the offline segments are made again from the dataset and seed).
+    """
 
     def __init__(self, args: argparse.Namespace, env) -> None:
         # --algo-kwargs go to the d3rlpy config; --learning-starts is not used (updates start at once, on the offline data)
         self.learner = OfflineToOnline(args.algo, env, prior_dataset(args, env), net_arch=(args.net_width,) * args.net_depth,
                                        batch_size=args.batch_size, seed=args.seed,
                                        config_kwargs=json.loads(args.algo_kwargs))  # fmt: skip
-        self.env, self.pretrain_steps, self.num_timesteps = env, args.pretrain_steps, 0
+        self.env, self.pretrain_steps = env, args.pretrain_steps
+
+    @property
+    def num_timesteps(self) -> int:
+        return self.learner.online_steps
 
     def learn(self, total_timesteps: int, reset_num_timesteps: bool = True) -> None:
         """0 steps: the offline phase; otherwise that many online steps (d3rlpy resets the env at each call)."""
@@ -150,10 +158,24 @@ class OfflineToOnlineCell:
             self.learner.pretrain(self.pretrain_steps)
         else:
             self.learner.finetune(self.env, total_timesteps)
-        self.num_timesteps += total_timesteps
 
     def predict(self, *args, **kwargs):
         return self.learner.predict(*args, **kwargs)
+
+    def save(self, path) -> None:
+        self.learner.save(path)
+
+    def save_replay_buffer(self, path) -> None:
+        self.learner.save_online_data(path)
+
+    def load_replay_buffer(self, path) -> None:
+        self.learner.load_online_data(path)
+
+    @classmethod
+    def load(cls, path, env, device: str, args: argparse.Namespace) -> OfflineToOnlineCell:
+        cell = cls(args, env)
+        cell.learner.load(path)
+        return cell
 
 
 def build_model(args: argparse.Namespace, env):
@@ -350,19 +372,17 @@ def main() -> None:
     eval_env = Monitor(make_goal_env(args.env, **env_kwargs))
     run_name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}"
     checkpoint = Checkpoint(os.path.join(args.checkpoint_dir, run_name)) if args.checkpoint_dir else None
-    if checkpoint is not None and args.algo in D3RLPY_ALGORITHMS:
-        print(f"{args.algo}: d3rlpy cells are not checkpointed; {run_name} runs from the start", flush=True)
-        checkpoint = None
 
     train_env = training_env(args, env)
     rnd = train_env.rnd if isinstance(train_env, RNDRewardWrapper) else None
-    algo_class = ALGORITHM_CLASSES.get(args.algo, SAC)
+    algo_class = OfflineToOnlineCell if args.algo in D3RLPY_ALGORITHMS else ALGORITHM_CLASSES.get(args.algo, SAC)
     if checkpoint is not None:
         checkpoint.lock()
         if args.resume:
             checkpoint.check_settings(settings(args), args.steps)
     resuming = args.resume and checkpoint is not None
     load_kwargs = {"prior_dataset": prior_dataset(args, train_env)} if args.algo == "explore" and resuming else {}
+    load_kwargs = {"args": args} if args.algo in D3RLPY_ALGORITHMS else load_kwargs
     restored = checkpoint.load(algo_class, train_env, rnd, **load_kwargs) if args.resume and checkpoint else None
     if restored is not None:
         model, curve, timings = restored

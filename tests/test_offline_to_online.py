@@ -113,3 +113,21 @@ def test_episodes_cut_short_get_the_return_of_never_reaching(prior_data):
     np.testing.assert_allclose(picked.rewards_to_go, [[-100.0]])
     offline = model.offline_data.episodes[0]  # ends at its goal: its own rewards
     np.testing.assert_array_equal(model.buffer.transition_picker(offline, 0).rewards_to_go, offline.rewards)
+
+
+def test_save_and_load_continue_where_the_learner_was(prior_data, tmp_path):
+    env = make_env()
+    model = OfflineToOnline("iql", env, prior_data, net_arch=(16,), batch_size=32, n_transitions=500)
+    model.pretrain(20)
+    model.finetune(env, 70)
+    model.save(tmp_path / "learner.d3")
+    model.save_online_data(tmp_path / "online.pkl")
+    resumed = OfflineToOnline("iql", env, prior_data, net_arch=(16,), batch_size=32, n_transitions=500)
+    resumed.load(tmp_path / "learner.d3")
+    resumed.load_online_data(tmp_path / "online.pkl")
+    observation, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(resumed.predict(observation)[0], model.predict(observation)[0])
+    assert resumed.buffer.transition_count == model.buffer.transition_count
+    assert (resumed.offline_steps, resumed.online_steps) == (20, 70)
+    resumed.finetune(env, 10)
+    assert resumed.online_steps == 80

@@ -8,6 +8,8 @@ learning; this module only turns goal envs and observation datasets into what it
 from __future__ import annotations
 
 import logging
+import os
+import pickle
 from collections.abc import Callable
 from typing import Any
 
@@ -131,6 +133,7 @@ class OfflineToOnline:
         if algorithm == "iql":
             encoders["value_encoder_factory"] = encoder
         self.algorithm = algorithm
+        self.device = device
         self.algo = configs[algorithm](batch_size=batch_size, gamma=gamma, **encoders, **(config_kwargs or {})).create(
             device=device
         )
@@ -188,6 +191,48 @@ class OfflineToOnline:
         self.algo.fit_online(FlatGoalEnv(env), self.buffer, n_steps=n_steps, n_steps_per_epoch=n_steps, show_progress=False,
                              logger_adapter=d3rlpy.logging.NoopAdapterFactory(), with_timestamp=False,
                              callback=after_step)  # fmt: skip
+
+    def save(self, path: str | os.PathLike) -> None:
+        """
+        Save the d3rlpy learner (config, networks and optimizers) as a ``.d3`` file.
+
+        :param path: File to write
+        """
+        self.algo.save(os.fspath(path))
+
+    def save_online_data(self, path: str | os.PathLike) -> None:
+        """
+        Save what :meth:`load_online_data` needs to continue: the online episodes of the replay buffer and the step
+        counts (the offline segments are made again from the dataset and the seed).
+
+        :param path: Pickle file to write
+        """
+        online = list(self.buffer.episodes[len(self.offline_data.episodes) :])
+        with open(path, "wb") as file:
+            pickle.dump({"episodes": online, "offline_steps": self.offline_steps, "online_steps": self.online_steps}, file)
+
+    def load(self, path: str | os.PathLike) -> None:
+        """
+        Take the d3rlpy learner of :meth:`save` (made with the same arguments as this one).
+
+        :param path: The ``.d3`` file
+        """
+        import d3rlpy
+
+        self.algo = d3rlpy.load_learnable(os.fspath(path), device=self.device)
+
+    def load_online_data(self, path: str | os.PathLike) -> None:
+        """
+        Put back the online episodes and step counts of :meth:`save_online_data` (after this learner's offline segments,
+        made again from the same dataset and seed).
+
+        :param path: The pickle file
+        """
+        with open(path, "rb") as file:
+            saved = pickle.load(file)
+        for episode in saved["episodes"]:
+            self.buffer.append_episode(episode)
+        self.offline_steps, self.online_steps = saved["offline_steps"], saved["online_steps"]
 
     def predict(
         self, observation: dict[str, np.ndarray], state: Any = None, episode_start: Any = None, deterministic: bool = True
