@@ -13,6 +13,7 @@ from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
 from sb3_diffsubgoal.common.trajectories import TrajectoryStore
+from sb3_diffsubgoal.common.utils import flat_dim, goal_reached_by_reward
 
 RELABEL_REWARDS = ("env", "goal_reached")
 
@@ -120,8 +121,7 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         self.goal_threshold = goal_threshold
         self.store_online_trajectories = store_online_trajectories
         self.trajectories = TrajectoryStore(
-            int(np.prod(observation_space["observation"].shape)),  # type: ignore[arg-type]
-            int(np.prod(observation_space["achieved_goal"].shape)),  # type: ignore[arg-type]
+            flat_dim(observation_space["observation"]), flat_dim(observation_space["achieved_goal"])
         )
         # A per-transition value computed when the transition was stored (DiffSubgoal: the intrinsic reward of the
         # pursued subgoal under a frozen V); NaN = none stored
@@ -345,9 +345,12 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         assert self.env is not None, "The buffer needs its env (compute_reward) to test goal reaching"
         if infos is None:
             infos = [{} for _ in range(len(achieved_goal))]
-        reward = self.env.env_method("compute_reward", achieved_goal, desired_goal, infos, indices=[0])[0]
-        reward_at_goal = self.env.env_method("compute_reward", desired_goal, desired_goal, infos, indices=[0])[0]
-        return np.isclose(np.asarray(reward, dtype=np.float64), np.asarray(reward_at_goal, dtype=np.float64))
+        env = self.env
+
+        def compute_reward(achieved: np.ndarray, desired: np.ndarray, infos: list) -> Any:
+            return env.env_method("compute_reward", achieved, desired, infos, indices=[0])[0]
+
+        return goal_reached_by_reward(compute_reward, achieved_goal, desired_goal, infos)
 
     # ----- observation-only part -----
     def add_trajectories(self, observations: list[np.ndarray] | Any, achieved_goals: list[np.ndarray] | None = None) -> None:

@@ -153,3 +153,20 @@ def flat_dim(space: spaces.Space) -> int:
     """
     assert space.shape is not None, f"{space} has no shape"
     return int(np.prod(space.shape))
+
+
+def goal_reached_by_reward(
+    compute_reward: Any, achieved_goal: np.ndarray, desired_goal: np.ndarray, infos: list
+) -> np.ndarray:
+    """
+    The package's success test on goals from a goal env's ``compute_reward``: an achieved goal reaches a desired goal
+    when its reward equals the reward of the desired goal itself.
+
+    :param compute_reward: ``compute_reward(achieved (B, G), desired (B, G), infos) -> (B,)`` of the env
+    :param achieved_goal: (B, G) achieved goals
+    :param desired_goal: (B, G) desired goals
+    :param infos: One info dict per row, passed to ``compute_reward``
+    :return: (B,) booleans
+    """
+    reward = np.asarray(compute_reward(achieved_goal, desired_goal, infos), dtype=np.float64)
+    return np.isclose(reward, np.asarray(compute_reward(desired_goal, desired_goal, infos), dtype=np.float64))

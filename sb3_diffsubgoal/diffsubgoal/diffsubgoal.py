@@ -24,7 +24,7 @@ from sb3_diffsubgoal.common.deferred_buffer import ReplayBufferOnLearn
 from sb3_diffsubgoal.common.guards import check_finite_parameters
 from sb3_diffsubgoal.common.metrics import TrainingMetrics
 from sb3_diffsubgoal.common.rnd import RND
-from sb3_diffsubgoal.common.utils import adam_kwargs, high_level_state
+from sb3_diffsubgoal.common.utils import adam_kwargs, flat_dim, high_level_state
 from sb3_diffsubgoal.common.wrappers import VecSuccessInfoWrapper, add_success_info_to_eval_envs
 from sb3_diffsubgoal.datasets import check_dataset_source, load_dataset_source
 from sb3_diffsubgoal.datasets.sources import DatasetSource
@@ -329,9 +329,9 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
 
         space = self.observation_space
         assert isinstance(space, spaces.Dict)
-        observation_dim = int(np.prod(space["observation"].shape))  # type: ignore[arg-type]
-        goal_dim = int(np.prod(space["achieved_goal"].shape))  # type: ignore[arg-type]
-        action_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+        observation_dim = flat_dim(space["observation"])
+        goal_dim = flat_dim(space["achieved_goal"])
+        action_dim = flat_dim(self.action_space)
         state_dim = observation_dim + goal_dim  # V and pi_h see s = [observation, achieved_goal] (high_level_state)
 
         self.value_net = GoalValueNetwork(state_dim, goal_dim, self.value_net_arch).to(self.device)

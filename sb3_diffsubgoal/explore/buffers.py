@@ -15,6 +15,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_diffsubgoal.common.buffers import DiffSubgoalHerReplayBuffer, GoalReplayBufferSamples
 from sb3_diffsubgoal.common.rnd import RND
+from sb3_diffsubgoal.common.utils import high_level_state
 from sb3_diffsubgoal.datasets.format import DatasetError, ObservationDataset
 
 
@@ -26,10 +27,10 @@ def rnd_input(observations: dict[str, Any], actions: Any) -> Any:
     :param actions: Batched actions, in the buffer's (scaled) units
     :return: (B, observation_dim + goal_dim + action_dim), of the inputs' kind
     """
-    parts = (observations["observation"], observations["achieved_goal"], actions)
+    states = high_level_state(observations)
     if isinstance(actions, th.Tensor):
-        return th.cat([part.flatten(1).float() for part in parts], dim=1)
-    return np.concatenate([np.asarray(part, dtype=np.float32).reshape(len(part), -1) for part in parts], axis=1)
+        return th.cat([states, actions.flatten(1).float()], dim=1)
+    return np.concatenate([states, np.asarray(actions).reshape(len(actions), -1)], axis=1).astype(np.float32)
 
 
 class PriorTransitions:

@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_diffsubgoal.common.utils import flat_dim
+from sb3_diffsubgoal.common.utils import flat_dim, goal_reached_by_reward
 from sb3_diffsubgoal.datasets.format import ObservationDataset
 from sb3_diffsubgoal.offline_to_online.relabel import GoalReachedTest, goal_observation_rows, hindsight_segments
 
@@ -35,9 +35,7 @@ def goal_reached_test(env: gym.Env) -> GoalReachedTest:
     compute_reward = env.unwrapped.compute_reward  # type: ignore[attr-defined]
 
     def test(achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
-        infos: list[dict[str, Any]] = [{} for _ in range(len(achieved))]
-        reward = np.asarray(compute_reward(achieved, desired, infos), dtype=np.float64)
-        return np.isclose(reward, np.asarray(compute_reward(desired, desired, infos), dtype=np.float64))
+        return goal_reached_by_reward(compute_reward, achieved, desired, [{} for _ in range(len(achieved))])
 
     return test
 
