@@ -157,7 +157,10 @@ def cell_arguments(env: str, algo: str, seed: int, results: Path, cell_args: str
 def same_settings(planned: argparse.Namespace, result: dict) -> bool:
     """Whether a result file measured what the planned cell would: same settings and the same step budget."""
     done = argparse.Namespace(**result["args"])
-    return settings(done) == settings(planned) and done.steps == planned.steps
+    recorded = settings(done)
+    if "generator_version" in recorded:  # from the result, not today's code (results written before it was: 1)
+        recorded["generator_version"] = result.get("settings", {}).get("generator_version", 1)
+    return recorded == settings(planned) and done.steps == planned.steps
 
 
 def run_cell(trial: optuna.Trial, grid: Grid, results: Path, cell_args: str) -> float:

@@ -18,8 +18,9 @@ With ``--checkpoint-dir`` a run saves its model, replay buffer (and RND state) a
 ``--resume`` continues a stopped run from its newest complete checkpoint, into the same result file, which lists the
 steps it was resumed at. A resumed run is not the same random sequence as an uninterrupted one (SB3's ``load``
 reseeds, and the unfinished episode is dropped). A larger ``--steps`` extends a finished run; a checkpoint made with
-other settings is refused, and a lock file keeps a second process off a cell that is running. With
-``--pretrained-dir`` DiffSubgoal's offline phase is saved once per (env, seed, dataset, pretraining) and reused, so
+other settings (the data generator's version among them) is refused, and a lock file keeps a second process off a
+cell that is running. With ``--pretrained-dir`` DiffSubgoal's offline phase is saved once per (env, seed, dataset,
+generator version, pretraining) and reused, so
 runs that differ only online (e.g. ``--guidance-goal``) start from the same V and subgoal policy (their
 ``pretrain_seconds`` then only count the loading).
 
@@ -51,6 +52,7 @@ from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import ObservationDataset, cached_dataset_path, corrupt, generate_dataset, load_dataset
 from sb3_diffsubgoal.datasets.cache import cache_file, write_atomically
+from sb3_diffsubgoal.datasets.generate import find_generator
 from sb3_diffsubgoal.offline_to_online import OfflineToOnline
 
 # diffsubgoal_no_dataset: DiffSubgoal without offline data, V and the subgoal policy learned from its own episodes
@@ -95,7 +97,7 @@ MEASURED_ARGS = ("env", "algo", "seed", "eval_freq", "eval_episodes", "net_width
                  "learning_starts", "algo_kwargs", "tag")  # fmt: skip
 DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal", "corrupt", "corrupt_kwargs")
 # What runs recorded before an argument existed did: the value it stands for
-SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_kwargs": "{}"}
+SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_kwargs": "{}", "generator_version": 1}
 
 
 def settings(args: argparse.Namespace) -> dict:
@@ -104,6 +106,8 @@ def settings(args: argparse.Namespace) -> dict:
     dataset_args = dataset_args.get(args.algo, ())  # what the prior data and the offline phase were
     keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if args.algo in DIFFSUBGOAL_ALGORITHMS else dataset_args)
     values = {key: getattr(args, key, SETTINGS_BEFORE_THEY_EXISTED.get(key)) for key in keys}
+    if "dataset_steps" in keys:  # data of another generator version are other data (e.g. AntMaze v2: fewer flips)
+        values["generator_version"] = find_generator(args.env).version
     return {**values, "rnd_coef": rnd_coef(args)}
 
 
@@ -117,7 +121,9 @@ def training_env(args: argparse.Namespace, env):
 def pretrained_path(args: argparse.Namespace) -> Path:
     """Where the offline phase of DiffSubgoal is kept for reuse (it depends on the env, seed, data and pretraining)."""
     name = f"{args.env}_seed{args.seed}_data{args.dataset_steps}_pre{args.pretrain_steps}_k{args.subgoal_steps}"
-    return Path(args.pretrained_dir) / f"{name}_w{args.net_width}x{args.net_depth}_b{args.batch_size}.zip"
+    version = find_generator(args.env).version
+    name += f"_w{args.net_width}x{args.net_depth}_b{args.batch_size}" + (f"_v{version}" if version > 1 else "")
+    return Path(args.pretrained_dir) / f"{name}.zip"
 
 
 def prior_dataset(args: argparse.Namespace, env) -> ObservationDataset:
@@ -431,6 +437,7 @@ def main() -> None:
         "pretrain_seconds": pretrain_seconds,
         "seconds_per_step_online": (train_seconds - pretrain_seconds) / args.steps,
         "resumed_at": resumed_at,
+        "settings": settings(args),
         "provenance": run_provenance,
     }
     write_json(os.path.join(args.out_dir, f"{run_name}.json"), result)

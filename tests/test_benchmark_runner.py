@@ -201,3 +201,31 @@ def _load_grid():
     finally:
         sys.path.remove(str(REPO / "benchmarks"))
     return grid
+
+
+def test_data_of_another_generator_version_are_other_settings(tmp_path: Path) -> None:
+    """
+    A result or checkpoint made from data of an older generator version is not taken for today's: AntMaze's generator
+    is at version 2 (fewer flips), so its files from before the version was recorded (version 1) do not match.
+    """
+    grid_module = _load_grid()
+    parse = grid_module.build_parser().parse_args
+    antmaze = parse(["--algo", "diffsubgoal", "--env", "AntMaze_UMaze-v5", "--out-dir", str(tmp_path)])
+    pointmaze = parse(["--algo", "diffsubgoal", "--env", "PointMaze_UMaze-v3", "--out-dir", str(tmp_path)])
+    assert grid_module.settings(antmaze)["generator_version"] == 2
+    assert grid_module.settings(pointmaze)["generator_version"] == 1
+    assert "generator_version" not in grid_module.settings(parse(["--algo", "sac_her", "--env", "AntMaze_UMaze-v5"]))
+    for args, same in ((antmaze, False), (pointmaze, True)):
+        unversioned = {"args": vars(args)}  # a result file written before the version was recorded
+        assert grid_module.same_settings(args, unversioned) is same
+        assert grid_module.same_settings(args, {**unversioned, "settings": grid_module.settings(args)})
+    # A checkpoint without the version (version 1) is not resumed; the reused offline phase is another file
+    train = sys.modules["train"]
+    folder = tmp_path / "checkpoint"
+    folder.mkdir()
+    settings_then = {key: value for key, value in grid_module.settings(antmaze).items() if key != "generator_version"}
+    (folder / "state.json").write_text(json.dumps({"settings": settings_then, "curve": []}))
+    with pytest.raises(SystemExit, match=r"other settings \(saved, now\): \{'generator_version': \(1, 2\)\}"):
+        train.Checkpoint(str(folder)).check_settings(grid_module.settings(antmaze), antmaze.steps)
+    pretrained = parse(["--algo", "diffsubgoal", "--env", "AntMaze_UMaze-v5", "--pretrained-dir", str(tmp_path)])
+    assert train.pretrained_path(pretrained).name.endswith("_b256_v2.zip")
