@@ -128,12 +128,16 @@ GRIDS = {
     "pointmaze_large_core": Grid(
         envs=("PointMaze_Large-v3",), algos=("diffsubgoal", "sac_her", "gcsl", "ris", "explore"), seeds=(0, 1)
     ),
+    # The third seed of RIS and ExPLORe (the other algorithms of pointmaze_large_core have it in pointmaze_large)
+    "pointmaze_large_seed2": Grid(envs=("PointMaze_Large-v3",), algos=("ris", "explore"), seeds=(2,)),
     # d3rlpy's offline-to-online learners on the same maze and data (issue 11)
     "pointmaze_large_offline_to_online": Grid(
         envs=("PointMaze_Large-v3",), algos=("awac", "iql", "cql", "calql"), seeds=(0, 1)
     ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
+    # The paper's "RND" baseline (online SAC with the bonus, no HER) on the reach tasks, likewise
+    "sac_rnd_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("sac_rnd",)),
     # What V and the subgoal policy learned from the agent's own episodes buy, against SAC+HER
     "no_dataset": Grid(
         envs=("PointMaze_Medium-v3",),

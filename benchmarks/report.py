@@ -38,6 +38,7 @@ LABELS = {
     "diffsubgoal_no_dataset": "DiffSubgoal, no dataset",
     "gcsl": "GCSL",
     "sac": "SB3 SAC",
+    "sac_rnd": "SB3 SAC+RND",
     "sac_her": "SB3 SAC+HER",
     "sac_her_rnd": "SB3 SAC+HER+RND",
     "ris": "RIS",
@@ -53,6 +54,7 @@ INPUTS = {
     "diffsubgoal_no_dataset": "none (V and subgoal policy from its own episodes)",
     "gcsl": "none",
     "sac": "none",
+    "sac_rnd": "none",
     "sac_her": "none",
     "sac_her_rnd": "none",
     "ris": "none",
@@ -79,6 +81,10 @@ def load_results(folder: str) -> dict[str, dict[str, list[dict]]]:
         for runs in algos.values():
             runs.sort(key=lambda run: (run["seed"], run["_file"]))
     return grouped
+
+
+# One colour per algorithm of LABELS (matplotlib's ten, then five more), so no two share one
+COLORS = (*(f"C{index}" for index in range(10)), "black", "lime", "navy", "gold", "teal")
 
 
 def run_label(run: dict) -> str:
@@ -111,7 +117,7 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str) -> str:
         steps, success = curve_matrix(runs)
         mean, half_width = np.array([mean_and_ci(success[:, index]) for index in range(len(steps))]).T
         seeds = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
-        color = f"C{label_order(algo)[0] % 10}" if algo in LABELS else None  # the same colour in every figure
+        color = COLORS[label_order(algo)[0] % len(COLORS)] if algo in LABELS else None  # the same in every figure
         axis.plot(steps, mean, marker="o", color=color, label=f"{LABELS.get(algo, algo)} ({seeds})")
         axis.fill_between(steps, np.clip(mean - half_width, 0, 1), np.clip(mean + half_width, 0, 1), color=color, alpha=0.2)
     axis.set_xlabel("online env steps")

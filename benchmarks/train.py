@@ -6,9 +6,10 @@ agent's own episodes), ``gcsl`` (the package's GCSL, with its own learning rate 
 with the authors' learning rates), ``explore`` (the package's ExPLORe on the DiffSubgoal cell's trajectories with
 their actions), ``awac`` / ``iql`` / ``cql`` / ``calql`` (d3rlpy's, offline on the same trajectories with their
 actions and hindsight rewards, then online); SB3 SAC without HER (``sac``, the env's sparse reward
-only), with HER (``sac_her``) and with HER and the package's RND bonus (``sac_her_rnd``:
-``RNDRewardWrapper`` around the training env; HER's relabelled transitions get the env's reward without the bonus,
-see its docstring). Every algorithm gets the same env, networks, batch size, learning starts, seed and step budget.
+only), with the package's RND bonus and no HER (``sac_rnd``, the paper's "RND" baseline), with HER (``sac_her``) and
+with HER and the bonus (``sac_her_rnd``; the bonus is ``RNDRewardWrapper`` around the training env, and HER's
+relabelled transitions get the env's reward without it, see its docstring). Every algorithm gets the same env,
+networks, batch size, learning starts, seed and step budget.
 Envs: PointMaze by default; any env with a dataset generator.
 One run per call (``benchmarks/grid.py`` runs a grid of them); ``benchmarks/report.py --write`` generates
 benchmark.md's tables from the JSON files. Every evaluation uses the same episodes (the eval env is reset with seed
@@ -59,15 +60,16 @@ from sb3_diffsubgoal.offline_to_online import OfflineToOnline
 # d3rlpy's offline-to-online learners (sb3_diffsubgoal.offline_to_online), pretrained for --pretrain-steps on the
 # DiffSubgoal cell's trajectories with their actions and hindsight rewards
 D3RLPY_ALGORITHMS = ("awac", "iql", "cql", "calql")
-ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "explore", "gcsl", "ris", "sac", "sac_her", "sac_her_rnd",
+ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset", "explore", "gcsl", "ris", "sac", "sac_rnd", "sac_her", "sac_her_rnd",
               *D3RLPY_ALGORITHMS)  # fmt: skip
 # the algorithm class of each cell that is not SB3's SAC
 ALGORITHM_CLASSES = {"diffsubgoal": DiffSubgoal, "diffsubgoal_no_dataset": DiffSubgoal, "explore": ExPLORe, "gcsl": GCSL,
                      "ris": RIS}  # fmt: skip
 DIFFSUBGOAL_ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset")
 # The RND bonus weight when --rnd-coef is not given: none for DiffSubgoal (its benchmark default), the wrapper's for
-# SAC+HER+RND; the other SAC variants take none.
-DEFAULT_RND_COEF = {"sac_her_rnd": 0.1, "explore": 0.1}
+# SAC+RND (the paper's "RND" baseline: online SAC with the bonus, no HER) and SAC+HER+RND; the other SAC variants none.
+RND_ALGORITHMS = ("sac_rnd", "sac_her_rnd")  # SB3 SAC on the env wrapped in RNDRewardWrapper
+DEFAULT_RND_COEF = {"sac_rnd": 0.1, "sac_her_rnd": 0.1, "explore": 0.1}
 
 
 PARENT_PID_VARIABLE = "BENCHMARK_PARENT_PID"  # set by grid.py: the worker this run must not outlive
@@ -112,8 +114,8 @@ def settings(args: argparse.Namespace) -> dict:
 
 
 def training_env(args: argparse.Namespace, env):
-    """The env the model trains on: ``env``, or for ``sac_her_rnd`` a VecEnv of it with the RND reward bonus."""
-    if args.algo != "sac_her_rnd":
+    """The env the model trains on: ``env``, or for ``sac_rnd`` / ``sac_her_rnd`` a VecEnv of it with the RND bonus."""
+    if args.algo not in RND_ALGORITHMS:
         return env
     return RNDRewardWrapper(DummyVecEnv([lambda: env]), coef=rnd_coef(args), net_arch=[args.net_width] * args.net_depth)
 
@@ -194,7 +196,7 @@ def build_model(args: argparse.Namespace, env):
         device="cpu",
         **json.loads(args.algo_kwargs),  # e.g. '{"gamma": 0.95}': over the shared settings
     )
-    if args.algo == "sac":
+    if args.algo in ("sac", "sac_rnd"):
         return SAC("MultiInputPolicy", env, **common)
     if args.algo == "gcsl":  # its own learning rate and goal relabelling
         return GCSL("MultiInputPolicy", env, **common)
@@ -250,8 +252,8 @@ def pretrained_model(args: argparse.Namespace, env) -> DiffSubgoal:
 
 class Checkpoint:
     """
-    Model, replay buffer, RND state (``sac_her_rnd``) and curve of a run after an evaluation, written so that a kill at
-    any moment leaves the newest complete checkpoint in ``folder`` or, during the swap, in ``folder.old``.
+    Model, replay buffer, RND state (``sac_rnd``, ``sac_her_rnd``) and curve of a run after an evaluation, written so
+    that a kill at any moment leaves the newest complete checkpoint in ``folder`` or, during the swap, in ``folder.old``.
     """
 
     def __init__(self, folder: str) -> None:
@@ -350,7 +352,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--pretrain-steps", type=int, default=10_000)
     parser.add_argument("--subgoal-steps", type=int, default=25)
     parser.add_argument(
-        "--rnd-coef", type=float, default=None, help="RND bonus weight (default: 0.1 for sac_her_rnd and explore, else 0)"
+        "--rnd-coef",
+        type=float,
+        default=None,
+        help="RND bonus weight (default: 0.1 for the RND algorithms and explore, else 0)",
     )
     parser.add_argument("--guidance-goal", choices=["pursued_subgoal", "relabelled_goal"], default="pursued_subgoal")
     parser.add_argument("--algo-kwargs", default="{}", type=json_object, help="JSON dict of constructor arguments")

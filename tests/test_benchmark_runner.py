@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import optuna
 import pytest
 import torch as th
@@ -229,3 +230,23 @@ def test_data_of_another_generator_version_are_other_settings(tmp_path: Path) ->
         train.Checkpoint(str(folder)).check_settings(grid_module.settings(antmaze), antmaze.steps)
     pretrained = parse(["--algo", "diffsubgoal", "--env", "AntMaze_UMaze-v5", "--pretrained-dir", str(tmp_path)])
     assert train.pretrained_path(pretrained).name.endswith("_b256_v2.zip")
+
+
+def test_sac_rnd_is_sac_with_the_bonus_and_no_her(tmp_path: Path) -> None:
+    """The paper's "RND" baseline: SB3 SAC on the RND-wrapped env with a plain replay buffer; its rewards carry the bonus."""
+    from stable_baselines3 import HerReplayBuffer
+
+    from sb3_diffsubgoal.common.rnd import RNDRewardWrapper
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+
+    _load_grid()
+    train = sys.modules["train"]
+    args = train.build_parser().parse_args(
+        ["--algo", "sac_rnd", "--env", "PointMaze_UMaze-v3", *"--net-width 16 --batch-size 16 --learning-starts 30".split()]
+    )
+    env = train.training_env(args, make_goal_env("PointMaze_UMaze-v3", continuing_task=False))
+    assert isinstance(env, RNDRewardWrapper) and env.coef == 0.1 == train.settings(args)["rnd_coef"]
+    model = train.build_model(args, env).learn(60)
+    assert not isinstance(model.replay_buffer, HerReplayBuffer)
+    rewards = model.replay_buffer.rewards[: model.replay_buffer.pos].ravel()
+    assert np.all(rewards != np.round(rewards))  # PointMaze's 0 / 1, plus a bonus > 0 on every stored transition
