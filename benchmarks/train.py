@@ -41,6 +41,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch as th
 from provenance import add_provenance_argument, provenance, write_json
 from stable_baselines3 import SAC, HerReplayBuffer
@@ -96,10 +97,11 @@ def rnd_coef(args: argparse.Namespace) -> float:
 # Arguments that change what a run measures (the step budget aside): a checkpoint or result file of other values
 # measured something else
 MEASURED_ARGS = ("env", "algo", "seed", "eval_freq", "eval_episodes", "net_width", "net_depth", "batch_size",
-                 "learning_starts", "algo_kwargs", "tag")  # fmt: skip
+                 "learning_starts", "algo_kwargs", "goal_cell", "tag")  # fmt: skip
 DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal", "corrupt", "corrupt_kwargs")
 # What runs recorded before an argument existed did: the value it stands for
-SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_kwargs": "{}", "generator_version": 1}
+SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_kwargs": "{}", "generator_version": 1,
+                                "goal_cell": None}  # fmt: skip
 
 
 def settings(args: argparse.Namespace) -> dict:
@@ -118,6 +120,38 @@ def training_env(args: argparse.Namespace, env):
     if args.algo not in RND_ALGORITHMS:
         return env
     return RNDRewardWrapper(DummyVecEnv([lambda: env]), coef=rnd_coef(args), net_arch=[args.net_width] * args.net_depth)
+
+
+def goal_cell_kwargs(args: argparse.Namespace) -> dict:
+    """
+    ``gym.make`` arguments that fix a maze's goal to ``--goal-cell`` (its map with that one cell marked ``"g"``; the
+    start stays random), or none. The data-quality ablation "unsuccess" needs a fixed goal its data never reach.
+    """
+    if args.goal_cell is None:
+        return {}
+    if not args.env.startswith(("PointMaze", "AntMaze")):
+        sys.exit(f"--goal-cell: only PointMaze and AntMaze envs have a maze map, not {args.env}")
+    # Other goal cells become free cells, combined ones reset cells
+    maze_map = [
+        [{"g": 0, "c": "r"}.get(cell, cell) for cell in row] for row in make_goal_env(args.env).unwrapped.maze.maze_map
+    ]
+    row, col = args.goal_cell
+    if not (0 <= row < len(maze_map) and 0 <= col < len(maze_map[0])) or maze_map[row][col] == 1:
+        sys.exit(f"--goal-cell {row} {col} is not a free cell of {args.env}'s map (1 = wall): {maze_map}")
+    maze_map[row][col] = "g"
+    return {"maze_map": maze_map}
+
+
+def corrupt_kwargs(args: argparse.Namespace, env) -> dict:
+    """``corrupt()``'s options: ``--corrupt-kwargs``; for "unsuccess" the region defaults to the ``--goal-cell``'s centre."""
+    kwargs = json.loads(args.corrupt_kwargs)
+    if args.corrupt == "unsuccess" and "center" not in kwargs:
+        if args.goal_cell is None:
+            sys.exit(
+                '--corrupt unsuccess: give --goal-cell (the region the data must not reach) or "center" in --corrupt-kwargs'
+            )
+        kwargs["center"] = env.unwrapped.maze.cell_rowcol_to_xy(np.array(args.goal_cell)).tolist()
+    return kwargs
 
 
 def pretrained_path(args: argparse.Namespace) -> Path:
@@ -220,7 +254,7 @@ def build_model(args: argparse.Namespace, env):
         dataset_path = cached_dataset_path(args.env, args.dataset_steps, seed=1000 + args.seed, cache_dir=args.out_dir)
         dataset = load_dataset(dataset_path, env=env)
         if args.corrupt is not None:  # the paper's data-quality ablations, on the same generated data
-            dataset = corrupt(dataset, args.corrupt, seed=args.seed, **json.loads(args.corrupt_kwargs))
+            dataset = corrupt(dataset, args.corrupt, seed=args.seed, **corrupt_kwargs(args, env))
     return DiffSubgoal(
         "MultiInputPolicy",
         env,
@@ -362,6 +396,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--corrupt", default=None, choices=["mini", "incomplete", "noisy", "unsuccess"],
                         help="DiffSubgoal: corrupt its dataset so (sb3_diffsubgoal.datasets.corrupt)")  # fmt: skip
     parser.add_argument("--corrupt-kwargs", default="{}", type=json_object, help="JSON dict of corrupt()'s options")
+    parser.add_argument("--goal-cell", type=int, nargs=2, default=None, metavar=("ROW", "COL"),
+                        help="mazes: train and evaluate on this one goal cell (default: the env's random goals)")  # fmt: skip
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --checkpoint-dir")
@@ -373,12 +409,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main() -> None:
     args = build_parser().parse_args()
+    if args.pretrained_dir and (args.corrupt or args.algo_kwargs != "{}"):
+        sys.exit("--pretrained-dir: a saved offline phase is reused by env, seed, data and sizes only, so it cannot be "
+                 "combined with --corrupt or --algo-kwargs (run without --pretrained-dir)")  # fmt: skip
     die_with_parent()
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)  # before the run: the code that runs
     os.makedirs(args.out_dir, exist_ok=True)
 
     env_kwargs = {"continuing_task": False} if args.env.startswith(("PointMaze", "AntMaze")) else {}  # end at the goal
+    env_kwargs.update(goal_cell_kwargs(args))
     env = make_goal_env(args.env, **env_kwargs)
     eval_env = Monitor(make_goal_env(args.env, **env_kwargs))
     run_name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}"

@@ -250,3 +250,44 @@ def test_sac_rnd_is_sac_with_the_bonus_and_no_her(tmp_path: Path) -> None:
     assert not isinstance(model.replay_buffer, HerReplayBuffer)
     rewards = model.replay_buffer.rewards[: model.replay_buffer.pos].ravel()
     assert np.all(rewards != np.round(rewards))  # PointMaze's 0 / 1, plus a bonus > 0 on every stored transition
+
+
+def test_goal_cell_fixes_the_goal_and_unsuccess_drops_the_trajectories_reaching_it(tmp_path: Path) -> None:
+    """``--goal-cell`` fixes a maze's goal (start still random); "unsuccess" then defaults to that cell's centre."""
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets import corrupt, generate_dataset
+
+    _load_grid()
+    train = sys.modules["train"]
+    parse = train.build_parser().parse_args
+    args = parse(["--algo", "diffsubgoal", "--env", "PointMaze_Medium-v3", "--goal-cell", "6", "6", "--corrupt", "unsuccess"])
+    env = make_goal_env(args.env, continuing_task=False, **train.goal_cell_kwargs(args))
+    center = env.unwrapped.maze.cell_rowcol_to_xy(np.array([6, 6]))
+    observations = [env.reset(seed=seed)[0] for seed in range(30)]
+    goals = np.array([observation["desired_goal"] for observation in observations])
+    starts = np.array([observation["achieved_goal"] for observation in observations])
+    assert np.abs(goals - center).max() <= 0.25 + 1e-6 and np.ptp(starts, axis=0).min() > 1.0
+    kwargs = train.corrupt_kwargs(args, env)
+    assert kwargs == {"center": center.tolist()}
+    dataset = generate_dataset(args.env, n_steps=5000, seed=0)
+    kept = corrupt(dataset, "unsuccess", radius=0.75, **kwargs)
+    assert 0 < len(kept.achieved_goal) < len(dataset.achieved_goal)
+    assert np.linalg.norm(kept.achieved_goal - center, axis=-1).min() > 0.75
+    assert train.settings(args)["goal_cell"] == [6, 6]
+    # Walls and non-maze envs are refused before anything runs
+    for wrong in (["--goal-cell", "0", "0"], ["--goal-cell", "9", "1"]):
+        with pytest.raises(SystemExit, match="is not a free cell"):
+            train.goal_cell_kwargs(parse(["--algo", "sac", "--env", "PointMaze_UMaze-v3", *wrong]))
+    with pytest.raises(SystemExit, match="only PointMaze and AntMaze"):
+        train.goal_cell_kwargs(parse(["--algo", "sac", "--env", "FetchReach-v4", "--goal-cell", "1", "1"]))
+    with pytest.raises(SystemExit, match="give --goal-cell"):
+        train.corrupt_kwargs(parse(["--algo", "diffsubgoal", "--corrupt", "unsuccess"]), env)
+
+
+def test_a_reused_offline_phase_is_refused_with_corrupted_data_or_other_constructor_arguments(tmp_path: Path) -> None:
+    """``--pretrained-dir`` keys the saved offline phase by env, seed, data and sizes: other data must not reuse it."""
+    for extra in (["--corrupt", "mini"], ["--algo-kwargs", '{"use_subgoals": false}']):
+        command = [sys.executable, str(TRAIN), "--algo", "diffsubgoal", "--pretrained-dir", str(tmp_path), *extra]
+        done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=120)
+        assert done.returncode != 0 and "cannot be combined with --corrupt or --algo-kwargs" in done.stderr
+    assert not any(tmp_path.iterdir())
