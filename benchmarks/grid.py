@@ -132,6 +132,12 @@ GRIDS = {
     "pointmaze_large_core": Grid(
         envs=("PointMaze_Large-v3",), algos=("diffsubgoal", "sac_her", "gcsl", "ris", "explore"), seeds=(0, 1)
     ),
+    # Is DiffSubgoal on Large held back by V's horizon? After N pretraining updates with Polyak rate 0.005, V has seen
+    # about 0.005 N Bellman backups: at 10k updates it is flat (about -40 = -(1 - 0.99^50)/0.01) beyond ~4 cells
+    # (benchmarks/subgoal_oracle.py), so far goals give the subgoal weighting no direction. 40k updates: ~200 backups
+    "pointmaze_large_pretrain": Grid(
+        envs=("PointMaze_Large-v3",), algos=("diffsubgoal",), seeds=(0, 1, 2), variants=(("pre40k", "--pretrain-steps 40000"),)
+    ),
     # The third seed of RIS and ExPLORe (the other algorithms of pointmaze_large_core have it in pointmaze_large)
     "pointmaze_large_seed2": Grid(envs=("PointMaze_Large-v3",), algos=("ris", "explore"), seeds=(2,)),
     # d3rlpy's offline-to-online learners on the same maze and data (issue 11)
