@@ -423,6 +423,29 @@ def table_subgoal_validity(result: dict) -> str:
     )
 
 
+def table_subgoal_oracle(results: list[dict]) -> str:
+    """One row per (env, seed): the low level's success under each high level, and how V ranks maze distances."""
+    high_levels = list(results[0]["success"])
+    near = next(key for key in results[0]["value_ranking"] if key.startswith("spearman_pairs_within"))
+    near_label = near.removeprefix("spearman_pairs_").replace("_", " ")
+    lines = [
+        "| env | seed | model steps | episodes | " + " | ".join(high_levels) + " | V Spearman, all pairs |"
+        f" V Spearman, {near_label} | V plateau (mean V, 5 farthest) | provenance |",
+        "|---|---|---|---|" + "---|" * len(high_levels) + "---|---|---|---|",
+    ]
+    for result in results:
+        ranking = result["value_ranking"]
+        by_distance = ranking["mean_value_by_cell_distance"]
+        plateau = np.mean([by_distance[key] for key in sorted(by_distance, key=int)[-5:]])
+        success = " | ".join(f"{result['success'][name]:.2f}" for name in high_levels)
+        lines.append(
+            f"| {result['env']} | {result['seed']} | {result['model_steps']:,} | {result['episodes']} | {success} |"
+            f" {ranking['spearman_all_pairs']:.2f} | {ranking[near]:.2f} | {plateau:.1f} |"
+            f" {provenance_cell(result.get('provenance'))} |"
+        )
+    return "\n".join(lines)
+
+
 # section name: (result file glob, renderer) for results that are not training runs
 OTHER_SECTIONS = {
     "timing": ("timing_*.json", table_timing),
@@ -432,6 +455,8 @@ OTHER_SECTIONS = {
     "quickstart": ("quickstart.json", table_quickstart),
     "subgoal_validity": ("subgoal_validity_*.json", table_subgoal_validity),
 }
+# section name: (result file glob, renderer of all its files in one table)
+OTHER_TABLES = {"subgoal_oracle": ("subgoal_oracle_*.json", table_subgoal_oracle)}
 
 
 # Studies of one DiffSubgoal option: section name -> (results subfolder, the argument that differs between runs)
@@ -494,6 +519,10 @@ def sections(folder: str) -> dict[str, str]:
         paths = sorted(glob.glob(os.path.join(folder, pattern)))
         if paths:
             out[name] = "\n\n".join(render(json.loads(Path(path).read_text())) for path in paths)
+    for name, (pattern, render_all) in OTHER_TABLES.items():
+        paths = sorted(glob.glob(os.path.join(folder, pattern)))
+        if paths:
+            out[name] = render_all([json.loads(Path(path).read_text()) for path in paths])
     return out
 
 
