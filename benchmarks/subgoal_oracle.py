@@ -40,10 +40,10 @@ def oracle_subgoals(planner: MazePlanner, cells_ahead: int) -> Propose:
         for position, goal in zip(observation["achieved_goal"], observation["desired_goal"], strict=True):
             goal_cell, point = planner.cell_of(*goal), position
             for _ in range(cells_ahead):
+                point = planner.waypoint(point, goal, goal_cell)  # the next cell's centre, or the goal in its cell
                 if planner.cell_of(*point) == goal_cell:
                     point = goal
                     break
-                point = planner.waypoint(point, goal, goal_cell)
             subgoals.append(point)
         return np.asarray(subgoals, dtype=np.float32)
 

@@ -291,3 +291,25 @@ def test_a_reused_offline_phase_is_refused_with_corrupted_data_or_other_construc
         done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=120)
         assert done.returncode != 0 and "cannot be combined with --corrupt or --algo-kwargs" in done.stderr
     assert not any(tmp_path.iterdir())
+
+
+def test_the_oracle_high_level_walks_the_shortest_path() -> None:
+    """``subgoal_oracle``'s oracle: the centre of the cell n cells ahead on the BFS path, the goal once that is nearer."""
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets.generators.maze_planner import MazePlanner
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        import subgoal_oracle
+    finally:
+        sys.path.remove(str(REPO / "benchmarks"))
+    maze = make_goal_env("PointMaze_UMaze-v3").unwrapped.maze  # free: row 1 (cols 1-3), (2, 3), row 3 (cols 1-3)
+    planner = MazePlanner(maze)
+    start, goal = maze.cell_rowcol_to_xy(np.array([1, 1])) + 0.1, maze.cell_rowcol_to_xy(np.array([3, 1])) - 0.1
+    observation = {"achieved_goal": np.array([start]), "desired_goal": np.array([goal])}
+    path = [(1, 2), (1, 3), (2, 3), (3, 3), (3, 2)]
+    for cells_ahead, cell in enumerate(path, start=1):
+        subgoal = subgoal_oracle.oracle_subgoals(planner, cells_ahead)(observation, True)
+        np.testing.assert_allclose(subgoal[0], maze.cell_rowcol_to_xy(np.array(cell)), atol=1e-6)
+    for cells_ahead in (6, 9):
+        np.testing.assert_allclose(subgoal_oracle.oracle_subgoals(planner, cells_ahead)(observation, True)[0], goal, atol=1e-6)
