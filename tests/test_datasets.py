@@ -204,3 +204,17 @@ def test_summarize(umaze_dataset):
         assert text in summary
     assert "min 501, mean 501.0, max 501" in summary
     assert "NaN values:      0" in summary and "observation-only" in summary and UMAZE in summary
+
+
+def test_transition_rows_and_action_starts_line_states_up_with_actions():
+    """Transition t of the flat arrays pairs state row ``transition_state_rows[t]`` with action row t."""
+    lengths = np.array([3, 2, 4])
+    observation = np.arange(9, dtype=np.float32)[:, None]
+    actions = np.array([[0.0], [1.0], [3.0], [5.0], [6.0], [7.0]], dtype=np.float32)  # each = its state's observation
+    dataset = ObservationDataset(observation, observation.copy(), lengths, actions=actions)
+    np.testing.assert_array_equal(dataset.transition_state_rows, [0, 1, 3, 5, 6, 7])
+    np.testing.assert_array_equal(dataset.action_starts, [0, 2, 3])
+    np.testing.assert_array_equal(dataset.observation[dataset.transition_state_rows], dataset.actions)
+    for index in range(dataset.n_episodes):
+        start = dataset.action_starts[index]
+        np.testing.assert_array_equal(dataset.episode(index)["actions"], actions[start : start + lengths[index] - 1])

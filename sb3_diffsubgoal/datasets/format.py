@@ -149,6 +149,16 @@ class ObservationDataset:
         """Index of the first state of each episode in the flat arrays, shape ``(E,)``."""
         return np.concatenate(([0], np.cumsum(self.episode_lengths)[:-1])).astype(np.int64)
 
+    @property
+    def action_starts(self) -> np.ndarray:
+        """Index of the first action row of each episode, shape ``(E,)`` (episodes have one action fewer than states)."""
+        return self.episode_starts - np.arange(self.n_episodes)
+
+    @property
+    def transition_state_rows(self) -> np.ndarray:
+        """State row of each transition, shape ``(N - E,)``, in action-row order: every state but each episode's last."""
+        return np.delete(np.arange(self.n_states), self.episode_starts + self.episode_lengths - 1)
+
     def episode(self, index: int) -> dict[str, np.ndarray]:
         """
         Return one episode as a dict of array views.
@@ -164,7 +174,7 @@ class ObservationDataset:
         stop = start + int(self.episode_lengths[index])
         episode = {"observation": self.observation[start:stop], "achieved_goal": self.achieved_goal[start:stop]}
         if self.actions is not None:
-            action_start = start - index
+            action_start = start - index  # as action_starts[index]
             episode["actions"] = self.actions[action_start : action_start + stop - start - 1]
         return episode
 

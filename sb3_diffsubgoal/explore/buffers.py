@@ -67,12 +67,9 @@ class PriorTransitions:
         self.observation = dataset.observation
         self.achieved_goal = dataset.achieved_goal
         self.actions = (2.0 * (dataset.actions - low) / (high - low) - 1.0).astype(np.float32)
-        starts, lengths = dataset.episode_starts, dataset.episode_lengths
-        # state row of each transition (transitions are stored episode after episode, one per non-final state)
-        self.state_rows = np.concatenate(
-            [np.arange(start, start + length - 1) for start, length in zip(starts, lengths, strict=True)]
-        )
-        self.last_rows = np.repeat(starts + lengths - 1, lengths - 1)
+        lengths = dataset.episode_lengths
+        self.state_rows = dataset.transition_state_rows  # aligned with the action rows
+        self.last_rows = np.repeat(dataset.episode_starts + lengths - 1, lengths - 1)
         self.source = dataset.source
 
     def __len__(self) -> int:

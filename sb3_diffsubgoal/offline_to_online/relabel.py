@@ -68,8 +68,7 @@ def hindsight_segments(
         )
     rng = np.random.default_rng(seed)
     target = dataset.n_transitions if n_transitions is None else n_transitions
-    starts, lengths = dataset.episode_starts, dataset.episode_lengths - 1  # transitions per trajectory
-    action_starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    starts, action_starts, lengths = dataset.episode_starts, dataset.action_starts, dataset.episode_lengths - 1
     usable = np.flatnonzero(lengths > 0)
     weights = lengths[usable] / lengths[usable].sum()
     parts: dict[str, list[np.ndarray]] = {"observations": [], "actions": [], "rewards": [], "terminals": []}
