@@ -89,8 +89,8 @@ GRIDS = {
     # The paper's ablations of DiffSubgoal (issue 11): subgoal step k, no subgoals, no guidance, neither, corrupted
     # data, RND. Not run yet (70 runs of about 15 min each on a 2-core CPU). "unsuccess" needs a goal the data never
     # reach, so it and its clean reference train and evaluate on one goal cell, the corner (6, 6) (D4RL maze2d-medium's
-    # goal); its data lose every trajectory that comes within 0.75 of the cell's centre (goals are drawn within 0.25
-    # of it and success is within 0.45, so no kept trajectory reached any goal of the task).
+    # goal); its data lose every trajectory that comes within 0.85 of the cell's centre (goals are drawn within 0.25
+    # of it per axis, at most 0.354 away, and success is within 0.45: no kept trajectory reached any goal of the task)
     "ablations_medium": Grid(
         envs=("PointMaze_Medium-v3",),
         algos=("diffsubgoal",),
@@ -104,7 +104,7 @@ GRIDS = {
             ("incomplete", "--corrupt incomplete"),
             ("noisy", "--corrupt noisy"),
             ("goal_6_6", "--goal-cell 6 6"),
-            ("unsuccess_6_6", """--goal-cell 6 6 --corrupt unsuccess --corrupt-kwargs '{"radius": 0.75}'"""),
+            ("unsuccess_6_6", """--goal-cell 6 6 --corrupt unsuccess --corrupt-kwargs '{"radius": 0.85}'"""),
             ("rnd_0.1", "--rnd-coef 0.1"),
         ),
     ),

@@ -424,7 +424,10 @@ def table_subgoal_validity(result: dict) -> str:
 
 
 def table_subgoal_oracle(results: list[dict]) -> str:
-    """One row per (env, seed): the low level's success under each high level, and how V ranks maze distances."""
+    """
+    One row per (env, seed): the low level's success under each high level (with, in brackets, the steps per cell of
+    its successful episodes), and how V ranks maze distances.
+    """
     high_levels = list(results[0]["success"])
     near = next(key for key in results[0]["value_ranking"] if key.startswith("spearman_pairs_within"))
     near_label = near.removeprefix("spearman_pairs_").replace("_", " ")
@@ -437,7 +440,10 @@ def table_subgoal_oracle(results: list[dict]) -> str:
         ranking = result["value_ranking"]
         by_distance = ranking["mean_value_by_cell_distance"]
         plateau = np.mean([by_distance[key] for key in sorted(by_distance, key=int)[-5:]])
-        success = " | ".join(f"{result['success'][name]:.2f}" for name in high_levels)
+        steps = result.get("steps_per_cell", {})
+        success = " | ".join(
+            f"{result['success'][name]:.2f}" + (f" ({steps[name]:.0f})" if name in steps else "") for name in high_levels
+        )
         lines.append(
             f"| {result['env']} | {result['seed']} | {result['model_steps']:,} | {result['episodes']} | {success} |"
             f" {ranking['spearman_all_pairs']:.2f} | {ranking[near]:.2f} | {plateau:.1f} |"

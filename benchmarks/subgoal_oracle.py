@@ -22,6 +22,7 @@ import torch as th
 from provenance import add_provenance_argument, provenance, write_json
 from scipy.stats import spearmanr
 from subgoal_validity import sha256
+from train import goal_cell_kwargs
 
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.wrappers import make_goal_env
@@ -50,33 +51,40 @@ def oracle_subgoals(planner: MazePlanner, cells_ahead: int) -> Propose:
     return propose
 
 
-def success_rate(model: DiffSubgoal, env, propose: Propose, n_episodes: int, seed: int) -> float:
+def run_episodes(model: DiffSubgoal, env, propose: Propose, n_episodes: int, seed: int, planner: MazePlanner) -> dict:
     """
     Deterministic episodes of the model's low level with ``propose`` as the high level. The episodes are those of
     ``benchmarks/train.py``'s evaluations (one reset with ``seed``, then unseeded resets as ``evaluate_policy`` does),
     so the learned high level reproduces the success of the model's last evaluation.
+
+    :return: The success rate, and the mean steps per cell of the successful episodes that started at least one cell
+        from their goal (episode length over the BFS cell distance at the start)
     """
     goal_shape = env.observation_space["desired_goal"].shape
-    successes = []
+    successes, steps_per_cell = [], []
     env.reset(seed=seed)
     for _ in range(n_episodes):
         observation, _ = env.reset()
-        state, done, info = None, False, {}
+        goal_cell = planner.cell_of(*observation["desired_goal"])
+        cells = planner.distance_field(goal_cell)[planner.cell_of(*observation["achieved_goal"])]
+        state, done, info, length = None, False, {}, 0
         while not done:
             batch, _ = as_goal_batch(observation, goal_shape)
             state = advance_subgoals(batch, state, np.array([state is None]), model.subgoal_interval, propose, True)
             action, _ = model.policy.predict(with_subgoals(batch, state[0]), deterministic=True)
             observation, _, terminated, truncated, info = env.step(action[0])
-            done = terminated or truncated
+            done, length = terminated or truncated, length + 1
         successes.append(bool(info["is_success"]))
-    return float(np.mean(successes))
+        if successes[-1] and cells >= 1:
+            steps_per_cell.append(length / cells)
+    return {"success_rate": float(np.mean(successes)), "steps_per_cell": float(np.mean(steps_per_cell or [np.nan]))}
 
 
 def value_ranking(model: DiffSubgoal, dataset, planner: MazePlanner, env, n: int, seed: int, near: int) -> dict:
     """
     How V(s, g) ranks state-goal pairs by their BFS cell distance: Spearman correlation with minus the distance over
     dataset states and random env goals, the same over pairs at most ``near`` cells apart (the range subgoals are
-    chosen in; far pairs all sit near V's floor -1/(1-gamma)), and the mean V per distance.
+    chosen in; far pairs all sit on the plateau V reaches), and the mean V per distance.
     """
     rng = np.random.default_rng(seed)
     rows = rng.integers(0, dataset.n_states, size=n)
@@ -109,15 +117,19 @@ def main() -> None:
     parser.add_argument("--env", required=True, help="a PointMaze or AntMaze env id")
     parser.add_argument("--seed", type=int, default=0, help="the cell's seed: episodes are reset from 10_000 + seed")
     parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--cells-ahead", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--cells-ahead", type=int, nargs="+", default=[1, 2, 3], help="the oracles' lookahead (>= 1)")
+    parser.add_argument("--goal-cell", type=int, nargs=2, default=None, metavar=("ROW", "COL"),
+                        help="the cell's --goal-cell, if it was trained with one")  # fmt: skip
     parser.add_argument("--value-pairs", type=int, default=4000)
     parser.add_argument("--near", type=int, default=5, help="cells: the V ranking is also measured within this distance")
     parser.add_argument("--output", default=None, help="default: benchmarks/results/subgoal_oracle_<env>_seed<seed>.json")
     add_provenance_argument(parser)
     args = parser.parse_args()
+    if min(args.cells_ahead) < 1:
+        parser.error(f"--cells-ahead must be >= 1 (0 would propose the agent's own position), got {args.cells_ahead}")
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
-    env = make_goal_env(args.env, continuing_task=False)
+    env = make_goal_env(args.env, continuing_task=False, **goal_cell_kwargs(args))
     model = DiffSubgoal.load(args.model, device="cpu")
     planner = MazePlanner(env.unwrapped.maze)
     high_levels: dict[str, Propose] = {
@@ -125,17 +137,20 @@ def main() -> None:
         "env_goal": lambda observation, _deterministic: observation["desired_goal"].astype(np.float32),
         **{f"oracle_{n}_cells": oracle_subgoals(planner, n) for n in args.cells_ahead},
     }
-    success = {}
-    for name, propose in high_levels.items():
-        success[name] = success_rate(model, env, propose, args.episodes, 10_000 + args.seed)
-        print(f"{name}: {success[name]:.2f}", flush=True)
+    episodes = {
+        name: run_episodes(model, env, propose, args.episodes, 10_000 + args.seed, planner)
+        for name, propose in high_levels.items()
+    }
+    for name, outcome in episodes.items():
+        print(f"{name}: {outcome['success_rate']:.2f} ({outcome['steps_per_cell']:.1f} steps per cell)", flush=True)
     dataset = load_dataset(args.dataset, env=env)
     result = {
         "env": args.env,
         "seed": args.seed,
         "model_steps": int(model.num_timesteps),
         "episodes": args.episodes,
-        "success": success,
+        "success": {name: outcome["success_rate"] for name, outcome in episodes.items()},
+        "steps_per_cell": {name: outcome["steps_per_cell"] for name, outcome in episodes.items()},
         "value_ranking": value_ranking(model, dataset, planner, env, args.value_pairs, args.seed, args.near),
         "args": vars(args),
         "model_sha256": sha256(args.model),

@@ -110,16 +110,22 @@ def settings(args: argparse.Namespace) -> dict:
     dataset_args = dataset_args.get(args.algo, ())  # what the prior data and the offline phase were
     keys = MEASURED_ARGS + (DIFFSUBGOAL_ARGS if args.algo in DIFFSUBGOAL_ALGORITHMS else dataset_args)
     values = {key: getattr(args, key, SETTINGS_BEFORE_THEY_EXISTED.get(key)) for key in keys}
-    if "dataset_steps" in keys:  # data of another generator version are other data (e.g. AntMaze v2: fewer flips)
+    uses_data = "dataset_steps" in keys and args.algo != "diffsubgoal_no_dataset"
+    if uses_data:  # data of another generator version are other data (e.g. AntMaze v2: fewer flips)
         values["generator_version"] = find_generator(args.env).version
     return {**values, "rnd_coef": rnd_coef(args)}
 
 
 def training_env(args: argparse.Namespace, env):
-    """The env the model trains on: ``env``, or for ``sac_rnd`` / ``sac_her_rnd`` a VecEnv of it with the RND bonus."""
+    """
+    The env the model trains on: ``env``, or for ``sac_rnd`` / ``sac_her_rnd`` a monitored VecEnv of it with the RND
+    bonus, whose networks are seeded with the run's seed (they are built before SB3 seeds anything).
+    """
     if args.algo not in RND_ALGORITHMS:
         return env
-    return RNDRewardWrapper(DummyVecEnv([lambda: env]), coef=rnd_coef(args), net_arch=[args.net_width] * args.net_depth)
+    th.manual_seed(args.seed)
+    venv = DummyVecEnv([lambda: Monitor(env)])  # Monitor: SB3's rollout/ep_* logs, as for the unwrapped cells
+    return RNDRewardWrapper(venv, coef=rnd_coef(args), net_arch=[args.net_width] * args.net_depth)
 
 
 def goal_cell_kwargs(args: argparse.Namespace) -> dict:
@@ -409,7 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main() -> None:
     args = build_parser().parse_args()
-    if args.pretrained_dir and (args.corrupt or args.algo_kwargs != "{}"):
+    if args.algo == "diffsubgoal" and args.pretrained_dir and (args.corrupt or args.algo_kwargs != "{}"):
         sys.exit("--pretrained-dir: a saved offline phase is reused by env, seed, data and sizes only, so it cannot be "
                  "combined with --corrupt or --algo-kwargs (run without --pretrained-dir)")  # fmt: skip
     die_with_parent()
