@@ -432,9 +432,11 @@ def table_subgoal_oracle(results: list[dict]) -> str:
     near = next(key for key in results[0]["value_ranking"] if key.startswith("spearman_pairs_within"))
     near_label = near.removeprefix("spearman_pairs_").replace("_", " ")
     lines = [
-        "| env | seed | model steps | episodes | " + " | ".join(high_levels) + " | V Spearman, all pairs |"
+        "| env | seed | pretraining updates | online steps | episodes | "
+        + " | ".join(high_levels)
+        + " | V Spearman, all pairs |"
         f" V Spearman, {near_label} | V plateau (mean V, 5 farthest) | provenance |",
-        "|---|---|---|---|" + "---|" * len(high_levels) + "---|---|---|---|",
+        "|---|---|---|---|---|" + "---|" * len(high_levels) + "---|---|---|---|",
     ]
     for result in results:
         ranking = result["value_ranking"]
@@ -445,7 +447,8 @@ def table_subgoal_oracle(results: list[dict]) -> str:
             f"{result['success'][name]:.2f}" + (f" ({steps[name]:.0f})" if name in steps else "") for name in high_levels
         )
         lines.append(
-            f"| {result['env']} | {result['seed']} | {result['model_steps']:,} | {result['episodes']} | {success} |"
+            f"| {result['env']} | {result['seed']} | {result.get('pretrain_steps', 'not recorded')} | {result['model_steps']:,} |"
+            f" {result['episodes']} | {success} |"
             f" {ranking['spearman_all_pairs']:.2f} | {ranking[near]:.2f} | {plateau:.1f} |"
             f" {provenance_cell(result.get('provenance'))} |"
         )

@@ -148,6 +148,7 @@ def main() -> None:
         "env": args.env,
         "seed": args.seed,
         "model_steps": int(model.num_timesteps),
+        "pretrain_steps": int(model.pretrain_steps),
         "episodes": args.episodes,
         "success": {name: outcome["success_rate"] for name, outcome in episodes.items()},
         "steps_per_cell": {name: outcome["steps_per_cell"] for name, outcome in episodes.items()},
