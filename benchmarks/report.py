@@ -447,7 +447,8 @@ def table_subgoal_oracle(results: list[dict]) -> str:
             f"{result['success'][name]:.2f}" + (f" ({steps[name]:.0f})" if name in steps else "") for name in high_levels
         )
         lines.append(
-            f"| {result['env']} | {result['seed']} | {result.get('pretrain_steps', 'not recorded')} | {result['model_steps']:,} |"
+            f"| {result['env']} | {result['seed']} | {result.get('pretrain_steps', 'not recorded')} |"
+            f" {result['model_steps']:,} |"
             f" {result['episodes']} | {success} |"
             f" {ranking['spearman_all_pairs']:.2f} | {ranking[near]:.2f} | {plateau:.1f} |"
             f" {provenance_cell(result.get('provenance'))} |"
