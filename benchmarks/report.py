@@ -27,6 +27,7 @@ import re
 import sys
 from collections import defaultdict
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -224,14 +225,28 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
-def load_variant_results(folder: str, key: str) -> dict[str, dict[str, list[dict]]]:
-    """Runs of one study folder grouped as ``{env: {value of args[key]: [run, ...]}}``."""
+def load_variant_results(folders: list[str], key: str, algo: str | None = None) -> dict[str, dict[str, list[dict]]]:
+    """Runs of a study's folders (of one algorithm, if given) grouped as ``{env: {value of args[key]: [run, ...]}}``."""
     grouped: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
-    for env, algos in load_results(folder).items():
-        for runs in algos.values():
-            for run in runs:
-                grouped[env][run["args"][key]].append(run)
+    for folder in folders:
+        for env, algos in load_results(folder).items():
+            for name, runs in algos.items():
+                for run in runs if algo in (None, name) else []:
+                    grouped[env][run["args"][key]].append(run)
     return grouped
+
+
+def by_algorithm(grouped: dict[str, dict[str, list[dict]]]) -> dict[str, dict[str, list[dict]]]:
+    """A study's runs regrouped as :func:`load_results` groups them, ``{env: {algo: [run, ...]}}``."""
+    regrouped: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    for env, variants in grouped.items():
+        for runs in variants.values():
+            for run in runs:
+                regrouped[env][run["algo"]].append(run)
+    for algos in regrouped.values():
+        for runs in algos.values():
+            runs.sort(key=lambda run: (run["seed"], run["_file"]))
+    return regrouped
 
 
 def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str) -> str:
@@ -470,7 +485,23 @@ OTHER_TABLES = {"subgoal_oracle": ("subgoal_oracle_*.json", table_subgoal_oracle
 
 
 # Studies of one DiffSubgoal option: section name -> (results subfolder, the argument that differs between runs)
-STUDIES = {"guidance_goal": ("guidance_goal", "guidance_goal")}
+@dataclass(frozen=True)
+class Study:
+    """Runs that differ in one argument: where they are, the argument, and the algorithm (None: every one)."""
+
+    folders: tuple[str, ...]
+    key: str
+    algo: str | None = None
+
+    def load(self, results: str) -> dict[str, dict[str, list[dict]]]:
+        return load_variant_results([os.path.join(results, folder) for folder in self.folders], self.key, self.algo)
+
+
+STUDIES = {
+    "guidance_goal": Study(("guidance_goal",), "guidance_goal"),
+    # DiffSubgoal's pretraining budget on Large: the 10k-update cells of the comparison and the 40k-update ones
+    "pretrain_large": Study(("pointmaze_large", "pointmaze_large_pretrain"), "pretrain_steps", "diffsubgoal"),
+}
 
 
 # Side-by-side comparisons of algorithms, one table and figure per env: section prefix -> results subfolder
@@ -511,10 +542,10 @@ def sections(folder: str) -> dict[str, str]:
     out = {"runs": table_runs(grouped), "commands": table_commands(grouped)}
     for env, algos in sorted(grouped.items()):
         out[env_section(env, sorted(grouped))] = table_env(env, algos)
-    for name, (subfolder, key) in STUDIES.items():
-        study = load_variant_results(os.path.join(folder, subfolder), key)
-        if study:
-            out[name] = table_variants(study, key) + "\n\n" + table_runs(load_results(os.path.join(folder, subfolder)))
+    for name, study in STUDIES.items():
+        variants = study.load(folder)
+        if variants:
+            out[name] = table_variants(variants, study.key) + "\n\n" + table_runs(by_algorithm(variants))
     for prefix, subfolder in COMPARISONS.items():
         compared = load_results(os.path.join(folder, subfolder))
         for env, algos in sorted(compared.items()):
@@ -575,8 +606,8 @@ def main() -> None:
         for prefix, subfolder in COMPARISONS.items():
             for env, algos in sorted(load_results(os.path.join(args.results, subfolder)).items()):
                 print(f"drew {plot_env(env, algos, os.path.join(args.figures, f'{env}_{prefix}.png'))}")
-        for name, (subfolder, key) in STUDIES.items():
-            for env, variants in sorted(load_variant_results(os.path.join(args.results, subfolder), key).items()):
+        for name, study in STUDIES.items():
+            for env, variants in sorted(study.load(args.results).items()):
                 print(f"drew {plot_env(env, variants, os.path.join(args.figures, f'{env}_{name}.png'))}")
     target = args.write or args.check
     if target is None:
