@@ -126,7 +126,9 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str) -> str:
     axis.set_ylim(-0.02, 1.02)
     axis.set_title(f"{env} (mean over seeds, shaded: 95 % t-interval)", fontsize=10)
     axis.grid(alpha=0.3)
-    figure.legend(loc="outside lower center", ncols=2, fontsize=9)  # below the axes: it never covers a curve
+    widest = max(len(label) for label in axis.get_legend_handles_labels()[1])
+    # below the axes, so it never covers a curve; one column when two of the labels would not fit side by side
+    figure.legend(loc="outside lower center", ncols=2 if widest <= 34 else 1, fontsize=9)
     figure.savefig(path, dpi=110)
     return path
 
@@ -261,7 +263,8 @@ def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str) -> str:
             cells = []
             for index, step in enumerate(steps):
                 mean, half_width = mean_and_ci(success[:, index])
-                cells.append(f"{_steps(int(step))}: {mean:.2f} ± {half_width:.2f}")
+                interval = f" ± {half_width:.2f}" if len(runs) > 1 else ""  # no interval from one seed
+                cells.append(f"{_steps(int(step))}: {mean:.2f}{interval}")
             finals = ", ".join(f"{run['curve'][-1]['success_rate']:.2f} (seed {run['seed']})" for run in runs)
             lines.append(
                 f"| {env} | `{variant}` | {len(runs)} | {'; '.join(cells)} | {finals} | {steps_to(steps, success, 0.8)} |"
@@ -608,7 +611,8 @@ def main() -> None:
                 print(f"drew {plot_env(env, algos, os.path.join(args.figures, f'{env}_{prefix}.png'))}")
         for name, study in STUDIES.items():
             for env, variants in sorted(study.load(args.results).items()):
-                print(f"drew {plot_env(env, variants, os.path.join(args.figures, f'{env}_{name}.png'))}")
+                labelled = {f"{study.key}={value}": runs for value, runs in variants.items()}
+                print(f"drew {plot_env(env, labelled, os.path.join(args.figures, f'{env}_{name}.png'))}")
     target = args.write or args.check
     if target is None:
         for name, table in generated.items():
