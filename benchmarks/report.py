@@ -504,6 +504,9 @@ STUDIES = {
     "guidance_goal": Study(("guidance_goal",), "guidance_goal"),
     # DiffSubgoal's pretraining budget on Large: the 10k-update cells of the comparison and the 40k-update ones
     "pretrain_large": Study(("pointmaze_large", "pointmaze_large_pretrain"), "pretrain_steps", "diffsubgoal"),
+    # The ablations grid (benchmarks/grid.py ablations_medium, run with --results benchmarks/results/ablations_medium):
+    # one row and curve per variant, named by its result tag; not run yet, so no table until its files are there
+    "ablations_medium": Study(("ablations_medium",), "tag", "diffsubgoal"),
 }
 
 

@@ -179,3 +179,27 @@ def test_steps_to_and_ratio_follow_the_protocol():
     assert report.ratio_to_reference(steps, ours, (steps, never), 0.8) == f"< {2000 / 3000:.2f}"  # < ours / budget
     assert report.ratio_to_reference(steps, never, (steps, late), 0.8) == "> 1.00"
     assert report.ratio_to_reference(steps, never, (steps, never), 0.8) == "n/a"
+
+
+def test_a_study_spans_folders_and_keeps_to_its_algorithm(tmp_path):
+    """``pretrain_large`` compares DiffSubgoal runs by ``pretrain_steps`` across two folders; other algorithms stay out."""
+    block = provenance.provenance("python benchmarks/train.py")
+
+    def run(folder: str, algo: str, seed: int, pretrain_steps: int, finals: list[float], tag: str = "") -> None:
+        args = {"steps": 2000 * len(finals), "eval_freq": 2000, "pretrain_steps": pretrain_steps, "tag": tag}
+        args["dataset_steps"] = 1000
+        curve = [{"steps": 2000 * (i + 1), "success_rate": value} for i, value in enumerate(finals)]
+        data = {"algo": algo, "env": "PointMaze_Large-v3", "seed": seed, "args": args, "curve": curve, "provenance": block}
+        data.update(seconds_per_step_online=0.02, pretrain_seconds=1.0)
+        provenance.write_json(tmp_path / folder / f"PointMaze_Large-v3_{algo}_seed{seed}{tag}.json", data)
+
+    run("pointmaze_large", "diffsubgoal", 0, 10_000, [0.2, 0.4])
+    run("pointmaze_large", "diffsubgoal", 1, 10_000, [0.4, 0.6])
+    run("pointmaze_large", "sac_her", 0, 10_000, [0.0, 0.1])  # same pretrain_steps argument, another algorithm
+    run("pointmaze_large_pretrain", "diffsubgoal", 1, 40_000, [0.5, 0.9], tag="_pre40k")
+    variants = report.STUDIES["pretrain_large"].load(str(tmp_path))["PointMaze_Large-v3"]
+    assert {value: [run["seed"] for run in runs] for value, runs in variants.items()} == {10_000: [0, 1], 40_000: [1]}
+    table = report.sections(str(tmp_path))["pretrain_large"]
+    assert "| PointMaze_Large-v3 | `10000` | 2 | 2k: 0.30 ± 1.27; 4k: 0.50 ± 1.27 |" in table
+    assert "| PointMaze_Large-v3 | `40000` | 1 | 2k: 0.50; 4k: 0.90 | 0.90 (seed 1) | 4k |" in table
+    assert "sac_her" not in table
