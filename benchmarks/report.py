@@ -119,7 +119,8 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str) -> str:
         mean, half_width = np.array([mean_and_ci(success[:, index]) for index in range(len(steps))]).T
         seeds = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
         color = COLORS[label_order(algo)[0] % len(COLORS)] if algo in LABELS else None  # the same in every figure
-        axis.plot(steps, mean, marker="o", color=color, label=f"{LABELS.get(algo, algo)} ({seeds})")
+        (line,) = axis.plot(steps, mean, marker="o", color=color, label=f"{LABELS.get(algo, algo)} ({seeds})")
+        color = line.get_color()  # the band in its curve's colour, also where the colour cycle chose it
         axis.fill_between(steps, np.clip(mean - half_width, 0, 1), np.clip(mean + half_width, 0, 1), color=color, alpha=0.2)
     axis.set_xlabel("online env steps")
     axis.set_ylabel("success rate (50 eval episodes)")
