@@ -47,7 +47,8 @@ PointMaze_Large-v3:
   offline_dataset: "generated:PointMaze_Large-v3?n_steps=500000&seed=0"
   replay_buffer_class: DiffSubgoalHerReplayBuffer
   subgoal_steps: 25
-  pretrain_steps: 20000
+  # V ranks goals up to ~pretrain_steps x 0.005 steps away; 40k beat 10k on two paired seeds (benchmark.md)
+  pretrain_steps: 40000
   pretrain_batch_size: 256
   value_net_arch: [256, 256]
   subgoal_net_arch: [256, 256]
