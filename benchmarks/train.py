@@ -55,6 +55,7 @@ from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import ObservationDataset, cached_dataset_path, corrupt, generate_dataset, load_dataset
 from sb3_diffsubgoal.datasets.cache import cache_file, write_atomically
 from sb3_diffsubgoal.datasets.generate import find_generator
+from sb3_diffsubgoal.envs.mazes import maze_layout
 from sb3_diffsubgoal.offline_to_online import OfflineToOnline
 
 # diffsubgoal_no_dataset: DiffSubgoal without offline data, V and the subgoal policy learned from its own episodes
@@ -135,12 +136,11 @@ def goal_cell_kwargs(args: argparse.Namespace) -> dict:
     """
     if args.goal_cell is None:
         return {}
-    if not args.env.startswith(("PointMaze", "AntMaze")):
+    layout = maze_layout(args.env)
+    if layout is None:
         sys.exit(f"--goal-cell: only PointMaze and AntMaze envs have a maze map, not {args.env}")
     # Other goal cells become free cells, combined ones reset cells
-    maze_map = [
-        [{"g": 0, "c": "r"}.get(cell, cell) for cell in row] for row in make_goal_env(args.env).unwrapped.maze.maze_map
-    ]
+    maze_map = [[{"g": 0, "c": "r"}.get(cell, cell) for cell in row] for row in layout.maze_map]
     row, col = args.goal_cell
     if not (0 <= row < len(maze_map) and 0 <= col < len(maze_map[0])) or maze_map[row][col] == 1:
         sys.exit(f"--goal-cell {row} {col} is not a free cell of {args.env}'s map (1 = wall): {maze_map}")
