@@ -31,7 +31,7 @@ import shlex
 import subprocess
 import sys
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import optuna
@@ -156,6 +156,16 @@ GRIDS = {
         cell_args="--steps 30000 --eval-freq 10000",
     ),
 }
+
+
+# The ablations that fit a session of this 2-core CPU first: the reference (k = 25, the default), the paper's poor
+# k = 5, no subgoals and no guidance, three seeds, into the same results folder as the full grid (a cell done by
+# either is reused by the other): run with --results <folder of ablations_medium>
+GRIDS["ablations_medium_core"] = replace(
+    GRIDS["ablations_medium"],
+    seeds=(0, 1, 2),
+    variants=tuple(v for v in GRIDS["ablations_medium"].variants if v[0] in ("k25", "k5", "no_subgoals", "no_guidance")),
+)
 
 
 def cell_arguments(env: str, algo: str, seed: int, results: Path, cell_args: str) -> list[str]:
