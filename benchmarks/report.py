@@ -134,6 +134,56 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str) -> str:
     return path
 
 
+SUBGOAL_STEP_TAG = re.compile(r"_k(\d+)")  # the tags of the k-ablation's cells (benchmarks/grid.py ablations_medium)
+
+
+def subgoal_step_runs(variants: dict[str, list[dict]]) -> dict[int, list[dict]]:
+    """The runs of a study keyed by result tag whose tag is ``_k<N>``, by their ``subgoal_steps`` k, sorted by k."""
+    by_k = {}
+    for tag, runs in variants.items():
+        if SUBGOAL_STEP_TAG.fullmatch(tag):
+            (k,) = {run["args"]["subgoal_steps"] for run in runs}  # the tag names k; the arguments say it
+            by_k[k] = runs
+    return dict(sorted(by_k.items()))
+
+
+def plot_subgoal_steps(env: str, by_k: dict[int, list[dict]], path: str) -> str:
+    """
+    Success against the subgoal step k (the paper's Fig. 9): one line per evaluation budget, mean over seeds with its
+    95 % t-interval as error bars, and every seed's value as a dot.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(6, 4.6), layout="constrained")
+    FigureCanvasAgg(figure)
+    axis = figure.add_subplot()
+    ks = np.array(list(by_k))
+    curves = {k: curve_matrix(runs) for k, runs in by_k.items()}
+    budgets = sorted(set.intersection(*(set(steps.tolist()) for steps, _ in curves.values())))
+    for index, budget in enumerate(budgets):
+        per_k = [success[:, list(steps).index(budget)] for steps, success in curves.values()]
+        mean, half_width = np.array([mean_and_ci(values) for values in per_k]).T
+        color, shifted = f"C{index}", ks * 1.06 ** (index - (len(budgets) - 1) / 2)  # side by side, not on top
+        errors = [mean - np.clip(mean - half_width, 0, 1), np.clip(mean + half_width, 0, 1) - mean]  # within [0, 1]
+        label = f"after {_steps(budget)} steps"
+        axis.errorbar(shifted, mean, yerr=errors, marker="o", capsize=4, color=color, label=label)
+        for k, values in zip(shifted, per_k, strict=True):
+            axis.scatter(np.full(len(values), k), values, color=color, s=10, alpha=0.5)
+    seeds = sorted({len(runs) for runs in by_k.values()})
+    axis.set_xscale("log")
+    axis.set_xticks(ks, [str(k) for k in ks])
+    axis.minorticks_off()
+    axis.set_xlabel("subgoal step k (env steps between state and subgoal)")
+    axis.set_ylabel("success rate (50 eval episodes)")
+    axis.set_ylim(-0.02, 1.02)
+    axis.set_title(f"{env}: success vs k ({'/'.join(map(str, seeds))} seeds; bars: 95 % t-interval)", fontsize=10)
+    axis.grid(alpha=0.3)
+    figure.legend(loc="outside lower center", ncols=min(len(budgets), 3), fontsize=9)
+    figure.savefig(path, dpi=110)
+    return path
+
+
 def table_env(env: str, algos: dict[str, list[dict]]) -> str:
     lines = [
         "| algorithm | seeds | success at each eval (mean over seeds) | final success per seed | "
@@ -617,6 +667,9 @@ def main() -> None:
             for env, variants in sorted(study.load(args.results).items()):
                 labelled = {f"{study.key}={value}": runs for value, runs in variants.items()}
                 print(f"drew {plot_env(env, labelled, os.path.join(args.figures, f'{env}_{name}.png'))}")
+                by_k = subgoal_step_runs(variants)
+                if len(by_k) > 1:
+                    print(f"drew {plot_subgoal_steps(env, by_k, os.path.join(args.figures, f'{env}_{name}_k.png'))}")
     target = args.write or args.check
     if target is None:
         for name, table in generated.items():

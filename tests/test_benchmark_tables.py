@@ -181,25 +181,42 @@ def test_steps_to_and_ratio_follow_the_protocol():
     assert report.ratio_to_reference(steps, never, (steps, never), 0.8) == "n/a"
 
 
+def write_run(folder: Path, algo: str, seed: int, finals: list[float], tag: str = "", env: str = "PointMaze_Large-v3",
+              **args) -> None:  # fmt: skip
+    """A result file of train.py's layout, evaluated every 2000 steps with success ``finals``; ``args`` its arguments."""
+    args = {"steps": 2000 * len(finals), "eval_freq": 2000, "pretrain_steps": 10_000, "subgoal_steps": 25, **args}
+    args.update(tag=tag, dataset_steps=1000)
+    curve = [{"steps": 2000 * (i + 1), "success_rate": value} for i, value in enumerate(finals)]
+    block = provenance.provenance("python benchmarks/train.py")
+    data = {"algo": algo, "env": env, "seed": seed, "args": args, "curve": curve, "provenance": block}
+    data.update(seconds_per_step_online=0.02, pretrain_seconds=1.0)
+    provenance.write_json(folder / f"{env}_{algo}_seed{seed}{tag}.json", data)
+
+
 def test_a_study_spans_folders_and_keeps_to_its_algorithm(tmp_path):
     """``pretrain_large`` compares DiffSubgoal runs by ``pretrain_steps`` across two folders; other algorithms stay out."""
-    block = provenance.provenance("python benchmarks/train.py")
-
-    def run(folder: str, algo: str, seed: int, pretrain_steps: int, finals: list[float], tag: str = "") -> None:
-        args = {"steps": 2000 * len(finals), "eval_freq": 2000, "pretrain_steps": pretrain_steps, "tag": tag}
-        args["dataset_steps"] = 1000
-        curve = [{"steps": 2000 * (i + 1), "success_rate": value} for i, value in enumerate(finals)]
-        data = {"algo": algo, "env": "PointMaze_Large-v3", "seed": seed, "args": args, "curve": curve, "provenance": block}
-        data.update(seconds_per_step_online=0.02, pretrain_seconds=1.0)
-        provenance.write_json(tmp_path / folder / f"PointMaze_Large-v3_{algo}_seed{seed}{tag}.json", data)
-
-    run("pointmaze_large", "diffsubgoal", 0, 10_000, [0.2, 0.4])
-    run("pointmaze_large", "diffsubgoal", 1, 10_000, [0.4, 0.6])
-    run("pointmaze_large", "sac_her", 0, 10_000, [0.0, 0.1])  # same pretrain_steps argument, another algorithm
-    run("pointmaze_large_pretrain", "diffsubgoal", 1, 40_000, [0.5, 0.9], tag="_pre40k")
+    write_run(tmp_path / "pointmaze_large", "diffsubgoal", 0, [0.2, 0.4])
+    write_run(tmp_path / "pointmaze_large", "diffsubgoal", 1, [0.4, 0.6])
+    write_run(tmp_path / "pointmaze_large", "sac_her", 0, [0.0, 0.1])  # same pretrain_steps argument, another algorithm
+    write_run(tmp_path / "pointmaze_large_pretrain", "diffsubgoal", 1, [0.5, 0.9], tag="_pre40k", pretrain_steps=40_000)
     variants = report.STUDIES["pretrain_large"].load(str(tmp_path))["PointMaze_Large-v3"]
     assert {value: [run["seed"] for run in runs] for value, runs in variants.items()} == {10_000: [0, 1], 40_000: [1]}
     table = report.sections(str(tmp_path))["pretrain_large"]
     assert "| PointMaze_Large-v3 | `10000` | 2 | 2k: 0.30 ± 1.27; 4k: 0.50 ± 1.27 |" in table
     assert "| PointMaze_Large-v3 | `40000` | 1 | 2k: 0.50; 4k: 0.90 | 0.90 (seed 1) | 4k |" in table
     assert "sac_her" not in table
+
+
+def test_the_k_ablation_is_drawn_from_its_k_tagged_cells(tmp_path):
+    """Only the ``_k<N>`` cells of the ablations study go into the success-vs-k figure, keyed by their subgoal_steps."""
+    folder = tmp_path / "ablations_medium"
+    for seed, (five, hundred) in enumerate([(0.1, 0.5), (0.3, 0.7)]):
+        write_run(folder, "diffsubgoal", seed, [five / 2, five], tag="_k5", env="PointMaze_Medium-v3", subgoal_steps=5)
+        write_run(folder, "diffsubgoal", seed, [0.4, hundred], tag="_k100", env="PointMaze_Medium-v3", subgoal_steps=100)
+        write_run(folder, "diffsubgoal", seed, [0.9, 0.9], tag="_no_subgoals", env="PointMaze_Medium-v3")
+    variants = report.STUDIES["ablations_medium"].load(str(tmp_path))["PointMaze_Medium-v3"]
+    by_k = report.subgoal_step_runs(variants)
+    assert list(by_k) == [5, 100]
+    assert [run["curve"][-1]["success_rate"] for run in by_k[5]] == [0.1, 0.3]
+    path = report.plot_subgoal_steps("PointMaze_Medium-v3", by_k, str(tmp_path / "k.png"))
+    assert Path(path).stat().st_size > 10_000
