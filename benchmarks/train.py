@@ -423,10 +423,9 @@ def main() -> None:
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)  # before the run: the code that runs
     os.makedirs(args.out_dir, exist_ok=True)
 
-    env_kwargs = {"continuing_task": False} if args.env.startswith(("PointMaze", "AntMaze")) else {}  # end at the goal
-    env_kwargs.update(goal_cell_kwargs(args))
-    env = make_goal_env(args.env, **env_kwargs)
-    eval_env = Monitor(make_goal_env(args.env, **env_kwargs))
+    env_kwargs = goal_cell_kwargs(args)
+    env = make_goal_env(args.env, ends_at_goal=True, **env_kwargs)
+    eval_env = Monitor(make_goal_env(args.env, ends_at_goal=True, **env_kwargs))
     run_name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}"
     checkpoint = Checkpoint(os.path.join(args.checkpoint_dir, run_name)) if args.checkpoint_dir else None
 

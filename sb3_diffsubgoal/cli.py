@@ -190,8 +190,7 @@ def _load_model_and_env(args: argparse.Namespace):
     from sb3_diffsubgoal import DiffSubgoal
     from sb3_diffsubgoal.common.wrappers import make_goal_env
 
-    env_kwargs = {"continuing_task": False} if args.env.startswith(("PointMaze", "AntMaze")) else {}
-    return DiffSubgoal.load(args.model, device="cpu"), make_goal_env(args.env, **env_kwargs)
+    return DiffSubgoal.load(args.model, device="cpu"), make_goal_env(args.env, ends_at_goal=True)
 
 
 def plot_subgoals(args: argparse.Namespace) -> None:

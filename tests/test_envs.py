@@ -74,3 +74,15 @@ def test_maze_layout_is_none_for_other_envs():
     assert maze_layout("Pendulum-v1") is None
     with pytest.raises(ValueError, match="not a gymnasium-robotics maze env"):
         maze_geometry("Pendulum-v1")
+
+
+def test_ends_at_goal_makes_mazes_end_their_episodes_and_leaves_other_envs_alone():
+    """``ends_at_goal=True`` is ``continuing_task=False`` for the mazes (they continue by default) and nothing else."""
+    maze = make_goal_env("PointMaze_UMaze-v3", ends_at_goal=True)
+    assert maze.unwrapped.continuing_task is False
+    assert make_goal_env("PointMaze_UMaze-v3").unwrapped.continuing_task is True
+    assert make_goal_env("PointMaze_UMaze-v3", ends_at_goal=True, continuing_task=True).unwrapped.continuing_task is True
+    fetch = make_goal_env("FetchReach-v4", ends_at_goal=True)  # no continuing_task argument: gym.make would refuse it
+    assert fetch.spec.kwargs.get("continuing_task") is None
+    for env in (maze, fetch):
+        env.close()

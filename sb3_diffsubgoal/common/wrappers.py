@@ -95,14 +95,22 @@ def report_success_in_spec(env_id: str) -> None:
     gym.registry[env_id] = dataclasses.replace(spec, additional_wrappers=(*spec.additional_wrappers, wrapper))
 
 
-def make_goal_env(env_id: str, **kwargs: Any) -> gym.Env:
+# Goal envs whose episodes go on after the goal is reached unless made with continuing_task=False
+CONTINUING_GOAL_ENV_PREFIXES = ("PointMaze", "AntMaze")
+
+
+def make_goal_env(env_id: str, ends_at_goal: bool = False, **kwargs: Any) -> gym.Env:
     """
     ``gym.make`` for goal envs with gymnasium-robotics registered and success reported as ``is_success``
     (use it for EvalCallback's eval env).
 
     :param env_id: Registered env id, e.g. ``"PointMaze_UMaze-v3"``
+    :param ends_at_goal: End the episode when the goal is reached: ``continuing_task=False`` for PointMaze and
+        AntMaze (which go on by default), nothing for the other envs, whose episodes run to their time limit
     :param kwargs: Passed to ``gym.make`` (e.g. ``continuing_task=False``)
     :return: The wrapped env
     """
     register_robotics_envs()
+    if ends_at_goal and env_id.startswith(CONTINUING_GOAL_ENV_PREFIXES):
+        kwargs.setdefault("continuing_task", False)
     return SuccessInfoWrapper(gym.make(env_id, **kwargs))
