@@ -158,13 +158,14 @@ GRIDS = {
 }
 
 
-# The ablations that fit a session of this 2-core CPU first: the reference (k = 25, the default), the paper's poor
-# k = 5, no subgoals and no guidance, three seeds, into the same results folder as the full grid (a cell done by
-# either is reused by the other): run with --results <folder of ablations_medium>
-GRIDS["ablations_medium_core"] = replace(
+# The method's ablations (k, no subgoals, no guidance, neither) with three seeds, into the same results folder as
+# the full grid (a cell done by either is reused by the other): run with --results <folder of ablations_medium>. The
+# data-quality and RND variants are left to the full grid
+METHOD_ABLATIONS = ("k5", "k15", "k25", "k50", "k100", "no_subgoals", "no_guidance", "neither")
+GRIDS["ablations_medium_method"] = replace(
     GRIDS["ablations_medium"],
     seeds=(0, 1, 2),
-    variants=tuple(v for v in GRIDS["ablations_medium"].variants if v[0] in ("k25", "k5", "no_subgoals", "no_guidance")),
+    variants=tuple(variant for variant in GRIDS["ablations_medium"].variants if variant[0] in METHOD_ABLATIONS),
 )
 
 
