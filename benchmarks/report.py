@@ -480,16 +480,20 @@ def table_quickstart(result: dict) -> str:
     )
 
 
-def table_subgoal_validity(result: dict) -> str:
-    return "\n".join(
-        [
-            "| env | (state, goal) pairs | subgoals in free cells | median distance state to subgoal |"
-            " median distance state to goal |",
-            "|---|---|---|---|---|",
-            f"| {result['env']} | {result['n']} | {result['subgoals_in_free_cells']:.1%} |"
-            f" {result['median_distance_state_to_subgoal']:.2f} | {result['median_distance_state_to_goal']:.2f} |",
-        ]
-    )
+def table_subgoal_validity(results: list[dict]) -> str:
+    """One row per checked model, named by its file and the folder it is in."""
+    lines = [
+        "| model | env | (state, goal) pairs | subgoals in free cells | median distance state to subgoal |"
+        " median distance state to goal |",
+        "|---|---|---|---|---|---|",
+    ]
+    for result in results:
+        model = "/".join(Path(result["args"]["model"]).parts[-2:])
+        lines.append(
+            f"| `{model}` | {result['env']} | {result['n']} | {result['subgoals_in_free_cells']:.1%} |"
+            f" {result['median_distance_state_to_subgoal']:.2f} | {result['median_distance_state_to_goal']:.2f} |"
+        )
+    return "\n".join(lines)
 
 
 def table_subgoal_oracle(results: list[dict]) -> str:
@@ -532,10 +536,14 @@ OTHER_SECTIONS = {
     "readme_example": ("readme_example.json", table_readme_example),
     "rnd_ablation": ("rnd_ablation.json", table_rnd_ablation),
     "quickstart": ("quickstart.json", table_quickstart),
-    "subgoal_validity": ("subgoal_validity_*.json", table_subgoal_validity),
 }
 # section name: (result file glob, renderer of all its files in one table)
-OTHER_TABLES = {"subgoal_oracle": ("subgoal_oracle_*.json", table_subgoal_oracle)}
+OTHER_TABLES = {
+    "subgoal_oracle": ("subgoal_oracle_*.json", table_subgoal_oracle),
+    "subgoal_validity": ("subgoal_validity_*.json", table_subgoal_validity),
+    # the high level of the 10k- and 40k-update Large models (benchmarks/subgoal_validity.py on their checkpoints)
+    "subgoal_validity_pretrain": ("pointmaze_large_pretrain/subgoal_validity_*.json", table_subgoal_validity),
+}
 
 
 # Studies of one DiffSubgoal option: section name -> (results subfolder, the argument that differs between runs)

@@ -151,6 +151,7 @@ def test_other_result_files_get_their_tables_and_markers_are_checked(tmp_path):
             "subgoals_in_free_cells": 0.5,
             "median_distance_state_to_subgoal": 0.8,
             "median_distance_state_to_goal": 1.8,
+            "args": {"model": "diffsubgoal_quickstart/diffsubgoal_model.zip"},
         },
     }
     for name, data in files.items():
@@ -159,7 +160,9 @@ def test_other_result_files_get_their_tables_and_markers_are_checked(tmp_path):
     assert {"timing", "rnd_ablation", "quickstart", "subgoal_validity"} <= set(generated)
     assert "| ratio | 1.65x | |" in generated["timing"]
     assert "8 min 0 s" in generated["quickstart"] and "| 0.50 |" in generated["quickstart"]
-    assert "**mean 0.1**" in generated["rnd_ablation"] and "50.0%" in generated["subgoal_validity"]
+    assert "**mean 0.1**" in generated["rnd_ablation"]
+    row = "| `diffsubgoal_quickstart/diffsubgoal_model.zip` | PointMaze_UMaze-v3 | 500 | 50.0% |"
+    assert row in generated["subgoal_validity"]
     markdown = "a\n<!-- table:timing -->\nold\n<!-- /table -->\n<!-- table:nothing -->\nx\n<!-- /table -->\n"
     text, problems = report.render(markdown, generated)
     assert "| ratio | 1.65x | |" in text and "old" not in text
