@@ -14,6 +14,7 @@ stops when every cell is done or being run by another live worker.
 
     python benchmarks/grid.py work --grid sawyerreach       # in as many processes / machines as you like
     python benchmarks/grid.py status --grid sawyerreach     # done / running / waiting / not started, per cell
+    python benchmarks/grid.py work --grid ablations_medium --seeds 0 --variants k5 k100   # a part of a grid first
 
 Each grid keeps its result files, checkpoints, logs and (by default) its SQLite storage in ``results/<study>``.
 Several machines share a grid through one database URL (``--storage postgresql://...``) and a shared ``--results``
@@ -278,6 +279,7 @@ def main() -> None:
     parser.add_argument("--envs", nargs="+", choices=sorted(ENV_SETTINGS))
     parser.add_argument("--algos", nargs="+", choices=ALGORITHMS)
     parser.add_argument("--seeds", nargs="+", type=int)
+    parser.add_argument("--variants", nargs="+", help="only these of the grid's variants (by name)")
     parser.add_argument("--study", default=None, help="study name (default: the grid's name)")
     parser.add_argument("--results", default=None, help="result files, checkpoints, logs (default: results/<study>)")
     parser.add_argument("--storage", default=None, help="Optuna RDB URL (default: sqlite file grid.db in --results)")
@@ -286,12 +288,15 @@ def main() -> None:
     parser.add_argument("--grace-period", type=int, default=300, help="silent seconds before a cell is taken up again")
     args = parser.parse_args()
     grid = GRIDS[args.grid] if args.grid else Grid(envs=())
+    unknown = set(args.variants or ()) - {name for name, _ in grid.variants}
+    if unknown:
+        parser.error(f"--variants {sorted(unknown)}: not variants of this grid ({[name for name, _ in grid.variants]})")
     grid = Grid(
         envs=tuple(args.envs or grid.envs),
         algos=tuple(args.algos or grid.algos),
         seeds=tuple(args.seeds if args.seeds is not None else grid.seeds),
         cell_args=grid.cell_args,
-        variants=grid.variants,
+        variants=tuple(variant for variant in grid.variants if args.variants is None or variant[0] in args.variants),
     )
     if not grid.envs:
         parser.error("give --grid or --envs")

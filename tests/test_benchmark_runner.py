@@ -170,6 +170,16 @@ def test_grid_variants_run_with_their_arguments_and_tags(tmp_path: Path, monkeyp
     assert [point["steps"] for point in mini["curve"]] == [400, 800]
 
 
+def test_grid_runs_a_part_of_its_variants_and_names_unknown_ones(tmp_path: Path) -> None:
+    status = [sys.executable, str(GRID), "status", "--grid", "ablations_medium", "--results", str(tmp_path), "--seeds", "0"]
+    part = subprocess.run([*status, "--variants", "k5", "k100"], env=_environment(), capture_output=True, text=True)
+    assert part.returncode == 0, part.stderr[-2000:]
+    cells = [line for line in part.stdout.splitlines() if "seed 0" in line]
+    assert [line.split()[-3] for line in cells] == ["k5:", "k100:"] and all(line.endswith("not started") for line in cells)
+    wrong = subprocess.run([*status, "--variants", "k5", "k7"], env=_environment(), capture_output=True, text=True)
+    assert wrong.returncode != 0 and "--variants ['k7']: not variants of this grid" in wrong.stderr
+
+
 def test_a_failed_cell_does_not_stop_the_grid_and_is_queued_again(tmp_path: Path, monkeypatch) -> None:
     grid_module = _load_grid()
     monkeypatch.setenv("PYTHONPATH", str(REPO))
