@@ -59,7 +59,6 @@ def run_ant_episode(
     max_steps: int,
     noise: float,
     action_scale: float = DEFAULT_ACTION_SCALE,
-    action_smoothing: float = 0.0,
 ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """
     One episode: reset, then walk toward random target cells until ``max_steps`` or a flip.
@@ -71,7 +70,6 @@ def run_ant_episode(
     :param max_steps: Transitions at most.
     :param noise: Standard deviation of the action noise.
     :param action_scale: Factor on the controller's action, before the noise.
-    :param action_smoothing: Weight of the previous action in an exponential moving average of the actions (0: none).
     :return: The episode arrays and counts (``targets_reached``, ``flipped``).
     """
     obs, _ = env.reset(seed=int(rng.integers(2**31)))
@@ -85,8 +83,6 @@ def run_ant_episode(
             target_xy, target_cell = sample_target(planner, rng, planner.cell_of(xy[0], xy[1]))
         waypoint = planner.waypoint(xy, target_xy, target_cell)
         action = action_scale * controller.action(obs["observation"], xy, waypoint) + noise * rng.standard_normal(8)
-        if actions:
-            action = action_smoothing * actions[-1] + (1.0 - action_smoothing) * action
         action = np.clip(action, -1.0, 1.0)
         obs, *_ = env.step(action)
         xy = obs["achieved_goal"]
