@@ -138,12 +138,23 @@ SUBGOAL_STEP_TAG = re.compile(r"_k(\d+)")  # the tags of the k-ablation's cells 
 
 
 def subgoal_step_runs(variants: dict[str, list[dict]]) -> dict[int, list[dict]]:
-    """The runs of a study keyed by result tag whose tag is ``_k<N>``, by their ``subgoal_steps`` k, sorted by k."""
+    """
+    The k-ablation's runs of a study keyed by result tag (``Study.key == "tag"``).
+
+    :param variants: Runs by result tag; those tagged ``_k<N>`` are the k-ablation's, the others are left out.
+    :return: The runs by their ``subgoal_steps`` k, sorted by k.
+    :raises ValueError: When a ``_k<N>`` run's ``subgoal_steps`` is not N.
+    """
     by_k = {}
     for tag, runs in variants.items():
-        if SUBGOAL_STEP_TAG.fullmatch(tag):
-            (k,) = {run["args"]["subgoal_steps"] for run in runs}  # the tag names k; the arguments say it
-            by_k[k] = runs
+        match = SUBGOAL_STEP_TAG.fullmatch(tag)
+        if match is None:
+            continue
+        k = int(match.group(1))
+        wrong = [run["_file"] for run in runs if run["args"]["subgoal_steps"] != k]
+        if wrong:
+            raise ValueError(f"tag {tag!r} names subgoal_steps={k}, but these results have another: {wrong}")
+        by_k[k] = runs
     return dict(sorted(by_k.items()))
 
 
@@ -151,6 +162,11 @@ def plot_subgoal_steps(env: str, by_k: dict[int, list[dict]], path: str) -> str:
     """
     Success against the subgoal step k (the paper's Fig. 9): one line per evaluation budget, mean over seeds with its
     95 % t-interval as error bars, and every seed's value as a dot.
+
+    :param env: Env id (the title).
+    :param by_k: Runs by k, as :func:`subgoal_step_runs` gives them.
+    :param path: PNG to write.
+    :return: ``path``.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -164,7 +180,8 @@ def plot_subgoal_steps(env: str, by_k: dict[int, list[dict]], path: str) -> str:
     for index, budget in enumerate(budgets):
         per_k = [success[:, list(steps).index(budget)] for steps, success in curves.values()]
         mean, half_width = np.array([mean_and_ci(values) for values in per_k]).T
-        color, shifted = f"C{index}", ks * 1.06 ** (index - (len(budgets) - 1) / 2)  # side by side, not on top
+        color = f"C{index}"
+        shifted = ks * 1.06 ** (index - (len(budgets) - 1) / 2)  # the budgets side by side at each k, not on top
         errors = [mean - np.clip(mean - half_width, 0, 1), np.clip(mean + half_width, 0, 1) - mean]  # within [0, 1]
         label = f"after {_steps(budget)} steps"
         axis.errorbar(shifted, mean, yerr=errors, marker="o", capsize=4, color=color, label=label)
@@ -481,7 +498,10 @@ def table_quickstart(result: dict) -> str:
 
 
 def table_subgoal_validity(results: list[dict]) -> str:
-    """One row per checked model, named by its file and the folder it is in."""
+    """
+    :param results: Result files of ``benchmarks/subgoal_validity.py``.
+    :return: One row per checked model, named by its file and the folder it is in.
+    """
     lines = [
         "| model | env | (state, goal) pairs | subgoals in free cells | median distance state to subgoal |"
         " median distance state to goal |",
@@ -675,7 +695,7 @@ def main() -> None:
             for env, variants in sorted(study.load(args.results).items()):
                 labelled = {f"{study.key}={value}": runs for value, runs in variants.items()}
                 print(f"drew {plot_env(env, labelled, os.path.join(args.figures, f'{env}_{name}.png'))}")
-                by_k = subgoal_step_runs(variants)
+                by_k = subgoal_step_runs(variants) if study.key == "tag" else {}
                 if len(by_k) > 1:
                     print(f"drew {plot_subgoal_steps(env, by_k, os.path.join(args.figures, f'{env}_{name}_k.png'))}")
     target = args.write or args.check

@@ -51,7 +51,7 @@ def quickstart(args: argparse.Namespace) -> float:
     dataset = generate_dataset(args.env, n_steps=args.dataset_steps, seed=args.seed, progress_bar=True)
     dataset.save(dataset_path)
 
-    env = make_goal_env(args.env, continuing_task=False)
+    env = make_goal_env(args.env, ends_at_goal=True)
     widths = [args.net_width, args.net_width]
     model = DiffSubgoal(
         "MultiInputPolicy",
@@ -75,7 +75,7 @@ def quickstart(args: argparse.Namespace) -> float:
     model.save(model_path)
 
     print(f"[3/4] Evaluating on {args.eval_episodes} episodes")
-    eval_env = Monitor(make_goal_env(args.env, continuing_task=False))
+    eval_env = Monitor(make_goal_env(args.env, ends_at_goal=True))
     eval_env.reset(seed=args.seed + 10_000)
     success_rate = evaluate_success(model, eval_env, args.eval_episodes)
 

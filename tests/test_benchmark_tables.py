@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import re
+import subprocess
 import sys
 from pathlib import Path
 
@@ -184,10 +185,11 @@ def test_steps_to_and_ratio_follow_the_protocol():
     assert report.ratio_to_reference(steps, never, (steps, never), 0.8) == "n/a"
 
 
-def write_run(folder: Path, algo: str, seed: int, finals: list[float], tag: str = "", env: str = "PointMaze_Large-v3",
-              **args) -> None:  # fmt: skip
-    """A result file of train.py's layout, evaluated every 2000 steps with success ``finals``; ``args`` its arguments."""
-    args = {"steps": 2000 * len(finals), "eval_freq": 2000, "pretrain_steps": 10_000, "subgoal_steps": 25, **args}
+def write_run(
+    folder: Path, algo: str, seed: int, finals: list[float], tag: str = "", env: str = "PointMaze_Large-v3", **extra_args
+) -> None:
+    """A result file of train.py's layout, evaluated every 2000 steps with success ``finals``, with ``extra_args``."""
+    args = {"steps": 2000 * len(finals), "eval_freq": 2000, "pretrain_steps": 10_000, "subgoal_steps": 25, **extra_args}
     args.update(tag=tag, dataset_steps=1000)
     curve = [{"steps": 2000 * (i + 1), "success_rate": value} for i, value in enumerate(finals)]
     block = provenance.provenance("python benchmarks/train.py")
@@ -223,3 +225,25 @@ def test_the_k_ablation_is_drawn_from_its_k_tagged_cells(tmp_path):
     assert [run["curve"][-1]["success_rate"] for run in by_k[5]] == [0.1, 0.3]
     path = report.plot_subgoal_steps("PointMaze_Medium-v3", by_k, str(tmp_path / "k.png"))
     assert Path(path).stat().st_size > 10_000
+    # A tag that names another k than the run's arguments is refused
+    write_run(folder, "diffsubgoal", 0, [0.1, 0.2], tag="_k50", env="PointMaze_Medium-v3", subgoal_steps=15)
+    variants = report.STUDIES["ablations_medium"].load(str(tmp_path))["PointMaze_Medium-v3"]
+    with pytest.raises(ValueError, match="tag '_k50' names subgoal_steps=50"):
+        report.subgoal_step_runs(variants)
+
+
+def test_figures_are_drawn_for_every_study(tmp_path):
+    """``report.py --figures`` over studies keyed by a number (pretrain_steps) and by tag (the ablations, with k)."""
+    results = tmp_path / "results"
+    write_run(results / "pointmaze_large", "diffsubgoal", 0, [0.2, 0.4])
+    write_run(results / "pointmaze_large_pretrain", "diffsubgoal", 0, [0.5, 0.9], tag="_pre40k", pretrain_steps=40_000)
+    for k in (5, 25):
+        write_run(results / "ablations_medium", "diffsubgoal", 0, [0.3, 0.6], tag=f"_k{k}", env="PointMaze_Medium-v3",
+                  subgoal_steps=k)  # fmt: skip
+    figures = tmp_path / "figures"
+    command = [sys.executable, str(REPO / "benchmarks" / "report.py"), "--results", str(results), "--figures", str(figures)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    drawn = {path.name for path in figures.glob("*.png")}
+    assert {"PointMaze_Large-v3_pretrain_large.png", "PointMaze_Medium-v3_ablations_medium.png"} <= drawn
+    assert "PointMaze_Medium-v3_ablations_medium_k.png" in drawn

@@ -83,6 +83,7 @@ def test_ends_at_goal_makes_mazes_end_their_episodes_and_leaves_other_envs_alone
     assert make_goal_env("PointMaze_UMaze-v3").unwrapped.continuing_task is True
     assert make_goal_env("PointMaze_UMaze-v3", ends_at_goal=True, continuing_task=True).unwrapped.continuing_task is True
     fetch = make_goal_env("FetchReach-v4", ends_at_goal=True)  # no continuing_task argument: gym.make would refuse it
-    assert fetch.spec.kwargs.get("continuing_task") is None
-    for env in (maze, fetch):
+    plain = make_goal_env("FetchReach-v4")
+    assert fetch.spec.kwargs == plain.spec.kwargs and fetch.spec.max_episode_steps == plain.spec.max_episode_steps
+    for env in (maze, fetch, plain):
         env.close()
