@@ -107,14 +107,24 @@ def curve_matrix(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     return steps, success
 
 
-def plot_env(env: str, algos: dict[str, list[dict]], path: str) -> str:
+def plot_env(env: str, algos: dict[str, list[dict]], path: str, sort: bool = True) -> str:
+    """
+    Learning curves: success at each evaluation, mean over seeds with a 95 % t-interval band.
+
+    :param env: Env id (the title).
+    :param algos: Runs by curve label (an algorithm of ``LABELS`` gets its fixed colour and label).
+    :param path: PNG to write.
+    :param sort: Curves in ``LABELS``' order (else in ``algos``' order).
+    :return: ``path``.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     figure = Figure(figsize=(6, 4.6), layout="constrained")
     FigureCanvasAgg(figure)
     axis = figure.add_subplot()
-    for algo, runs in sorted(algos.items(), key=lambda item: label_order(item[0])):
+    curves = sorted(algos.items(), key=lambda item: label_order(item[0])) if sort else algos.items()
+    for algo, runs in curves:
         steps, success = curve_matrix(runs)
         mean, half_width = np.array([mean_and_ci(success[:, index]) for index in range(len(steps))]).T
         seeds = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
@@ -574,9 +584,30 @@ class Study:
     folders: tuple[str, ...]
     key: str
     algo: str | None = None
+    # (figure name, values of ``key`` in the order drawn), one figure each; none: one figure of every value
+    figures: tuple[tuple[str, tuple], ...] = ()
 
     def load(self, results: str) -> dict[str, dict[str, list[dict]]]:
         return load_variant_results([os.path.join(results, folder) for folder in self.folders], self.key, self.algo)
+
+    def label(self, value) -> str:
+        """A curve's label: the tag without its underscore (``k5``), else ``key=value``."""
+        return value.lstrip("_") if self.key == "tag" else f"{self.key}={value}"
+
+    def figure_groups(self, variants: dict[str, list[dict]]) -> dict[str, dict[str, list[dict]]]:
+        """
+        :param variants: One env's runs by value of ``key``.
+        :return: The runs of each figure by curve label, in the figure's order; a figure with fewer than two of its
+            values in ``variants`` is left out. Without ``figures``: one figure, named ``""``, of every value.
+        """
+        if not self.figures:
+            return {"": {self.label(value): runs for value, runs in variants.items()}}
+        groups = {}
+        for name, values in self.figures:
+            present = {self.label(value): variants[value] for value in values if value in variants}
+            if len(present) > 1:
+                groups[name] = present
+        return groups
 
 
 STUDIES = {
@@ -585,7 +616,17 @@ STUDIES = {
     "pretrain_large": Study(("pointmaze_large", "pointmaze_large_pretrain"), "pretrain_steps", "diffsubgoal"),
     # The ablations grid (benchmarks/grid.py ablations_medium, run with --results benchmarks/results/ablations_medium):
     # one row and curve per variant, named by its result tag; not run yet, so no table until its files are there
-    "ablations_medium": Study(("ablations_medium",), "tag", "diffsubgoal"),
+    "ablations_medium": Study(
+        ("ablations_medium",),
+        "tag",
+        "diffsubgoal",
+        figures=(  # the reference is k = 25 (the default); the k-ablation has its own figure (plot_subgoal_steps)
+            ("switches", ("_k25", "_no_subgoals", "_no_guidance", "_neither")),  # the paper's Fig. 10
+            ("data", ("_k25", "_mini", "_incomplete", "_noisy")),
+            ("unsuccess", ("_goal_6_6", "_unsuccess_6_6")),  # both on the one goal cell (6, 6)
+            ("rnd", ("_k25", "_rnd_0.1")),
+        ),
+    ),
 }
 
 
@@ -676,6 +717,30 @@ def render(markdown: str, generated: dict[str, str]) -> tuple[str, list[str]]:
     return text, problems
 
 
+def draw_figures(results: str, figures: str) -> list[str]:
+    """
+    Every learning-curve figure the result files give: per env, per comparison, per study (and the k-ablation).
+
+    :param results: The results folder.
+    :param figures: Folder of the PNGs.
+    :return: The paths drawn.
+    """
+    os.makedirs(figures, exist_ok=True)
+    drawn = [plot_env(env, algos, os.path.join(figures, f"{env}.png")) for env, algos in sorted(load_results(results).items())]
+    for prefix, subfolder in COMPARISONS.items():
+        for env, algos in sorted(load_results(os.path.join(results, subfolder)).items()):
+            drawn.append(plot_env(env, algos, os.path.join(figures, f"{env}_{prefix}.png")))
+    for name, study in STUDIES.items():
+        for env, variants in sorted(study.load(results).items()):
+            for group, labelled in study.figure_groups(variants).items():
+                path = os.path.join(figures, f"{env}_{name}{'_' + group if group else ''}.png")
+                drawn.append(plot_env(env, labelled, path, sort=not study.figures))
+            by_k = subgoal_step_runs(variants) if study.key == "tag" else {}
+            if len(by_k) > 1:
+                drawn.append(plot_subgoal_steps(env, by_k, os.path.join(figures, f"{env}_{name}_k.png")))
+    return drawn
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", default=str(REPO / "benchmarks" / "results"))
@@ -685,19 +750,8 @@ def main() -> None:
     args = parser.parse_args()
     generated = sections(args.results)
     if args.figures:
-        os.makedirs(args.figures, exist_ok=True)
-        for env, algos in sorted(load_results(args.results).items()):
-            print(f"drew {plot_env(env, algos, os.path.join(args.figures, f'{env}.png'))}")
-        for prefix, subfolder in COMPARISONS.items():
-            for env, algos in sorted(load_results(os.path.join(args.results, subfolder)).items()):
-                print(f"drew {plot_env(env, algos, os.path.join(args.figures, f'{env}_{prefix}.png'))}")
-        for name, study in STUDIES.items():
-            for env, variants in sorted(study.load(args.results).items()):
-                labelled = {f"{study.key}={value}": runs for value, runs in variants.items()}
-                print(f"drew {plot_env(env, labelled, os.path.join(args.figures, f'{env}_{name}.png'))}")
-                by_k = subgoal_step_runs(variants) if study.key == "tag" else {}
-                if len(by_k) > 1:
-                    print(f"drew {plot_subgoal_steps(env, by_k, os.path.join(args.figures, f'{env}_{name}_k.png'))}")
+        for path in draw_figures(args.results, args.figures):
+            print(f"drew {path}")
     target = args.write or args.check
     if target is None:
         for name, table in generated.items():

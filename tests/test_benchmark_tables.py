@@ -240,10 +240,18 @@ def test_figures_are_drawn_for_every_study(tmp_path):
     for k in (5, 25):
         write_run(results / "ablations_medium", "diffsubgoal", 0, [0.3, 0.6], tag=f"_k{k}", env="PointMaze_Medium-v3",
                   subgoal_steps=k)  # fmt: skip
+    write_run(results / "ablations_medium", "diffsubgoal", 0, [0.3, 0.4], tag="_no_guidance", env="PointMaze_Medium-v3")
+    write_run(results / "ablations_medium", "diffsubgoal", 0, [0.3, 0.4], tag="_mini", env="PointMaze_Medium-v3")
     figures = tmp_path / "figures"
     command = [sys.executable, str(REPO / "benchmarks" / "report.py"), "--results", str(results), "--figures", str(figures)]
     done = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     drawn = {path.name for path in figures.glob("*.png")}
-    assert {"PointMaze_Large-v3_pretrain_large.png", "PointMaze_Medium-v3_ablations_medium.png"} <= drawn
-    assert "PointMaze_Medium-v3_ablations_medium_k.png" in drawn
+    ablations = {f"PointMaze_Medium-v3_ablations_medium_{name}.png" for name in ("k", "switches", "data")}
+    assert {name for name in drawn if "ablations" in name} == ablations  # unsuccess, rnd: under two of their curves
+    assert {"PointMaze_Large-v3_pretrain_large.png", "PointMaze_Large-v3_maze.png"} <= drawn
+    # the ablations' figures: the reference and the variants present, in the study's order
+    groups = report.STUDIES["ablations_medium"].figure_groups(report.STUDIES["ablations_medium"].load(str(results))[
+        "PointMaze_Medium-v3"])  # fmt: skip
+    assert {name: list(labelled) for name, labelled in groups.items()} == {
+        "switches": ["k25", "no_guidance"], "data": ["k25", "mini"]}  # fmt: skip
