@@ -329,6 +329,13 @@ def by_algorithm(grouped: dict[str, dict[str, list[dict]]]) -> dict[str, dict[st
     return regrouped
 
 
+def natural_order(value) -> tuple:
+    """Sort key with the numbers in a string read as numbers (``_k5`` before ``_k15``); numbers sort as themselves."""
+    if not isinstance(value, str):
+        return (value,)
+    return tuple((0, int(part), "") if part.isdigit() else (1, 0, part) for part in re.split(r"(\d+)", value) if part)
+
+
 def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str) -> str:
     """Success of each variant at each evaluation: mean ± 95 % t-interval over seeds, per-seed finals, steps to 80 %."""
     lines = [
@@ -336,7 +343,7 @@ def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str) -> str:
         "|---|---|---|---|---|---|",
     ]
     for env, variants in sorted(grouped.items()):
-        for variant, runs in sorted(variants.items()):
+        for variant, runs in sorted(variants.items(), key=lambda item: natural_order(item[0])):
             steps, success = curve_matrix(runs)
             cells = []
             for index, step in enumerate(steps):
