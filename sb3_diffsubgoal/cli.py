@@ -42,7 +42,6 @@ def quickstart(args: argparse.Namespace) -> float:
     from sb3_diffsubgoal.common.evaluation import evaluate_success, rollout_with_subgoals
     from sb3_diffsubgoal.common.wrappers import make_goal_env
     from sb3_diffsubgoal.datasets import generate_dataset
-    from sb3_diffsubgoal.viz import plot_subgoal_chain
 
     os.makedirs(args.out_dir, exist_ok=True)
     start = time.perf_counter()
@@ -80,14 +79,8 @@ def quickstart(args: argparse.Namespace) -> float:
     success_rate = evaluate_success(model, eval_env, args.eval_episodes)
 
     episode = rollout_with_subgoals(model, eval_env, seed=args.seed + 20_000)
-    picture = plot_subgoal_chain(
-        args.env,
-        episode["achieved_goals"],
-        episode["subgoals"],
-        episode["desired_goal"],
-        os.path.join(args.out_dir, "subgoal_chain.png"),
-        title=f"DiffSubgoal on {args.env} ({'success' if episode['success'] else 'failure'})",
-    )
+    title = f"DiffSubgoal on {args.env} ({'success' if episode['success'] else 'failure'})"
+    picture = _draw_subgoals(args.env, episode, os.path.join(args.out_dir, "subgoal_chain.png"), title)
     print(
         f"[4/4] Saved the model to {model_path} and the subgoal chain to {picture} "
         f"({time.perf_counter() - start:.0f} s in all)"
@@ -193,22 +186,25 @@ def _load_model_and_env(args: argparse.Namespace):
     return DiffSubgoal.load(args.model, device="cpu"), make_goal_env(args.env, ends_at_goal=True)
 
 
-def plot_subgoals(args: argparse.Namespace) -> None:
-    from sb3_diffsubgoal.common.evaluation import rollout_with_subgoals
+def _draw_subgoals(env_id: str, episode: dict, path: str, title: str) -> str:
+    """An episode of ``rollout_with_subgoals``: the subgoal chain over the maze, or per-coordinate panels elsewhere."""
     from sb3_diffsubgoal.envs.mazes import maze_layout
     from sb3_diffsubgoal.viz import goal_dim_names, plot_goal_trajectory, plot_subgoal_chain
+
+    achieved, subgoals, goal = episode["achieved_goals"], episode["subgoals"], episode["desired_goal"]
+    if maze_layout(env_id) is not None:
+        return plot_subgoal_chain(env_id, achieved, subgoals, goal, path, title=title)
+    names = goal_dim_names(env_id, goal.size)
+    return plot_goal_trajectory(achieved, subgoals, goal, path, dim_names=names, title=title)
+
+
+def plot_subgoals(args: argparse.Namespace) -> None:
+    from sb3_diffsubgoal.common.evaluation import rollout_with_subgoals
 
     model, env = _load_model_and_env(args)
     episode = rollout_with_subgoals(model, env, seed=args.seed)
     title = f"{args.env}, reset seed {args.seed}: {'success' if episode['success'] else 'failure'}"
-    if maze_layout(args.env) is not None:
-        path = plot_subgoal_chain(args.env, episode["achieved_goals"], episode["subgoals"], episode["desired_goal"],
-                                  args.output, title=title)  # fmt: skip
-    else:
-        names = goal_dim_names(args.env, episode["desired_goal"].size)
-        path = plot_goal_trajectory(episode["achieved_goals"], episode["subgoals"], episode["desired_goal"], args.output,
-                                    dim_names=names, title=title)  # fmt: skip
-    print(f"subgoals: {path}")
+    print(f"subgoals: {_draw_subgoals(args.env, episode, args.output, title)}")
 
 
 def plot_values(args: argparse.Namespace) -> None:

@@ -28,10 +28,11 @@ def test_dataset_inspect_reports_bad_file(tmp_path):
 
 
 @pytest.mark.slow
-def test_quickstart_runs_end_to_end(tmp_path, capsys):
+@pytest.mark.parametrize("env_id", ["PointMaze_UMaze-v3", "FetchReach-v4"])  # a maze's chain; a robot's goal panels
+def test_quickstart_runs_end_to_end(tmp_path, capsys, env_id):
     out_dir = str(tmp_path / "quick")
     args = ["quickstart", "--steps", "400", "--dataset-steps", "3000", "--pretrain-steps", "30", "--net-width", "16"]
-    main([*args, "--eval-episodes", "2", "--out-dir", out_dir])
+    main([*args, "--eval-episodes", "2", "--out-dir", out_dir, "--env", env_id])
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[-1].startswith("success rate over 2 episodes: ")
     assert os.path.exists(os.path.join(out_dir, "diffsubgoal_model.zip"))
