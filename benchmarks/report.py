@@ -336,14 +336,29 @@ def natural_order(value) -> tuple:
     return tuple((0, int(part), "") if part.isdigit() else (1, 0, part) for part in re.split(r"(\d+)", value) if part)
 
 
-def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str) -> str:
-    """Success of each variant at each evaluation: mean ± 95 % t-interval over seeds, per-seed finals, steps to 80 %."""
+def table_variants(
+    grouped: dict[str, dict[str, list[dict]]], key: str, planned: dict[str, int] | None = None
+) -> str:
+    """
+    Success of each variant at each evaluation: mean ± 95 % t-interval over seeds, per-seed finals, steps to 80 %.
+
+    :param grouped: Runs by env and value of ``key``.
+    :param key: The argument the variants differ in.
+    :param planned: The variants a grid plans, with its number of seeds: the seeds column says how many of them ran,
+        and a planned variant without runs gets a row saying so (per env of ``grouped``).
+    """
     lines = [
         f"| env | `{key}` | seeds | success at each eval: mean ± 95 % CI (t, over seeds) | final per seed | steps to 80 % |",
         "|---|---|---|---|---|---|",
     ]
+    planned = planned or {}
     for env, variants in sorted(grouped.items()):
-        for variant, runs in sorted(variants.items(), key=lambda item: natural_order(item[0])):
+        for variant in sorted(variants.keys() | planned.keys(), key=natural_order):
+            runs = variants.get(variant, [])
+            of_planned = f" of {planned[variant]}" if variant in planned else ""
+            if not runs:
+                lines.append(f"| {env} | `{variant}` | 0{of_planned} | not run | - | - |")
+                continue
             steps, success = curve_matrix(runs)
             cells = []
             for index, step in enumerate(steps):
@@ -352,7 +367,8 @@ def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str) -> str:
                 cells.append(f"{_steps(int(step))}: {mean:.2f}{interval}")
             finals = ", ".join(f"{run['curve'][-1]['success_rate']:.2f} (seed {run['seed']})" for run in runs)
             lines.append(
-                f"| {env} | `{variant}` | {len(runs)} | {'; '.join(cells)} | {finals} | {steps_to(steps, success, 0.8)} |"
+                f"| {env} | `{variant}` | {len(runs)}{of_planned} | {'; '.join(cells)} | {finals} |"
+                f" {steps_to(steps, success, 0.8)} |"
             )
     return "\n".join(lines)
 
@@ -593,9 +609,23 @@ class Study:
     algo: str | None = None
     # (figure name, values of ``key`` in the order drawn), one figure each; none: one figure of every value
     figures: tuple[tuple[str, tuple], ...] = ()
+    # the benchmarks/grid.py grid that plans these runs (``key`` "tag"): its table lists every variant of the grid
+    grid: str | None = None
 
     def load(self, results: str) -> dict[str, dict[str, list[dict]]]:
         return load_variant_results([os.path.join(results, folder) for folder in self.folders], self.key, self.algo)
+
+    def planned(self) -> dict[str, int]:
+        """The grid's variants, by tag, with its number of seeds; none without ``grid``."""
+        if self.grid is None:
+            return {}
+        here = str(Path(__file__).resolve().parent)  # grid.py is a script beside this one
+        if here not in sys.path:
+            sys.path.insert(0, here)
+        from grid import GRIDS  # here, not at the top: it imports train.py and Optuna, which only this table needs
+
+        grid = GRIDS[self.grid]
+        return {f"_{name}": len(grid.seeds) for name, _ in grid.variants}
 
     def label(self, value) -> str:
         """A curve's label: the tag without its underscore (``k5``), else ``key=value``."""
@@ -622,11 +652,12 @@ STUDIES = {
     # DiffSubgoal's pretraining budget on Large: the 10k-update cells of the comparison and the 40k-update ones
     "pretrain_large": Study(("pointmaze_large", "pointmaze_large_pretrain"), "pretrain_steps", "diffsubgoal"),
     # The ablations grid (benchmarks/grid.py ablations_medium, run with --results benchmarks/results/ablations_medium):
-    # one row and curve per variant, named by its result tag; not run yet, so no table until its files are there
+    # one row and curve per variant, named by its result tag; the grid's variants that did not run get a row too
     "ablations_medium": Study(
         ("ablations_medium",),
         "tag",
         "diffsubgoal",
+        grid="ablations_medium",
         figures=(  # the reference is k = 25 (the default); the k-ablation has its own figure (plot_subgoal_steps)
             ("switches", ("_k25", "_no_subgoals", "_no_guidance", "_neither")),  # the paper's Fig. 10
             ("data", ("_k25", "_mini", "_incomplete", "_noisy")),
@@ -678,7 +709,7 @@ def sections(folder: str) -> dict[str, str]:
     for name, study in STUDIES.items():
         variants = study.load(folder)
         if variants:
-            out[name] = table_variants(variants, study.key) + "\n\n" + table_runs(by_algorithm(variants))
+            out[name] = table_variants(variants, study.key, study.planned()) + "\n\n" + table_runs(by_algorithm(variants))
     for prefix, subfolder in COMPARISONS.items():
         compared = load_results(os.path.join(folder, subfolder))
         for env, algos in sorted(compared.items()):

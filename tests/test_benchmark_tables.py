@@ -232,6 +232,20 @@ def test_the_k_ablation_is_drawn_from_its_k_tagged_cells(tmp_path):
         report.subgoal_step_runs(variants)
 
 
+def test_the_ablation_table_lists_every_planned_variant(tmp_path):
+    """Variants of the ablations grid without result files are rows saying "not run"; seeds are counted against the plan."""
+    folder = tmp_path / "ablations_medium"
+    for seed in (0, 1):
+        write_run(folder, "diffsubgoal", seed, [0.4, 0.8], tag="_k25", env="PointMaze_Medium-v3", subgoal_steps=25)
+    table = report.sections(str(tmp_path))["ablations_medium"]
+    assert "| PointMaze_Medium-v3 | `_k25` | 2 of 5 | 2k: 0.40 ± 0.00; 4k: 0.80 ± 0.00 |" in table
+    assert "| PointMaze_Medium-v3 | `_k5` | 0 of 5 | not run | - | - |" in table
+    assert "| PointMaze_Medium-v3 | `_unsuccess_6_6` | 0 of 5 | not run | - | - |" in table
+    tags = [row.split("`")[1] for row in table.split("\n\n")[0].splitlines()[2:]]
+    assert len(tags) == 14  # every variant of benchmarks/grid.py's ablations_medium, in natural order
+    assert [tag for tag in tags if tag.startswith("_k")] == ["_k5", "_k15", "_k25", "_k50", "_k100"]
+
+
 def test_figures_are_drawn_for_every_study(tmp_path):
     """``report.py --figures`` over studies keyed by a number (pretrain_steps) and by tag (the ablations, with k)."""
     results = tmp_path / "results"
