@@ -8,6 +8,10 @@ import os
 import sys
 import time
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sb3_diffsubgoal.common.evaluation import SubgoalRollout
 
 QUICKSTART_DEFAULTS = {
     "env": "PointMaze_UMaze-v3",
@@ -186,7 +190,7 @@ def _load_model_and_env(args: argparse.Namespace):
     return DiffSubgoal.load(args.model, device="cpu"), make_goal_env(args.env, ends_at_goal=True)
 
 
-def _draw_subgoals(env_id: str, episode: dict, path: str, title: str) -> str:
+def _draw_subgoals(env_id: str, episode: SubgoalRollout, path: str, title: str) -> str:
     """An episode of ``rollout_with_subgoals``: the subgoal chain over the maze, or per-coordinate panels elsewhere."""
     from sb3_diffsubgoal.envs.mazes import maze_layout
     from sb3_diffsubgoal.viz import goal_dim_names, plot_goal_trajectory, plot_subgoal_chain
