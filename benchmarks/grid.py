@@ -139,6 +139,18 @@ GRIDS = {
     "pointmaze_large_pretrain": Grid(
         envs=("PointMaze_Large-v3",), algos=("diffsubgoal",), seeds=(0, 1, 2), variants=(("pre40k", "--pretrain-steps 40000"),)
     ),
+    # What do the 40k updates buy on Large, V's horizon or the subgoal policy's own training? The two models with
+    # their own counts (DiffSubgoal's subgoal_pretrain_steps: V's steps first, the policy's last), on the seeds
+    # whose 10k and 40k cells exist
+    "pointmaze_large_split_pretrain": Grid(
+        envs=("PointMaze_Large-v3",),
+        algos=("diffsubgoal",),
+        seeds=(1, 2),
+        variants=(
+            ("v40k_pi10k", """--pretrain-steps 40000 --algo-kwargs '{"subgoal_pretrain_steps": 10000}'"""),
+            ("v10k_pi40k", """--pretrain-steps 10000 --algo-kwargs '{"subgoal_pretrain_steps": 40000}'"""),
+        ),
+    ),
     # The third seed of RIS and ExPLORe (the other algorithms of pointmaze_large_core have it in pointmaze_large)
     "pointmaze_large_seed2": Grid(envs=("PointMaze_Large-v3",), algos=("ris", "explore"), seeds=(2,)),
     # d3rlpy's offline-to-online learners on the same maze and data (issue 11)

@@ -441,6 +441,32 @@ def test_train_step_asks_the_source_for_gamma_and_k_and_reports_consistent_metri
     assert metrics["value_mean"] == pytest.approx(value_mean, rel=1e-5)
 
 
+BOTH, VALUE, POLICY = ["value", "subgoal"], ["value"], ["subgoal"]  # what one pretraining step draws batches for
+
+
+@pytest.mark.parametrize(
+    ("n_value", "n_policy", "steps"),
+    [
+        (3, None, [BOTH] * 3),  # the default: both models every step
+        (3, 5, [BOTH] * 3 + [POLICY] * 2),  # more subgoal-policy steps: V's come first
+        (5, 2, [VALUE] * 3 + [BOTH] * 2),  # fewer: the subgoal policy's are the last ones, on the most trained V
+        (0, 2, [POLICY] * 2),
+    ],
+)
+def test_pretrain_schedules_the_two_models_own_step_counts(monkeypatch, n_value, n_policy, steps):
+    """
+    ``pretrain(n_steps, n_subgoal_policy_steps=...)`` runs the larger count, V's steps first and the subgoal
+    policy's last, and returns the last step's metrics. Catches: the counts swapped, the policy's steps at the start.
+    """
+    trainer = _trainer()
+    monkeypatch.setattr(trainer, "fit_normalizers", lambda trajectories: None)
+    source = _RecordingSource()
+    source.trajectories = None
+    metrics = trainer.pretrain(source, n_value, 32, log_interval=1, n_subgoal_policy_steps=n_policy)
+    assert [kind for kind, *_ in source.calls] == [kind for step in steps for kind in step]
+    assert ("value_loss" in metrics) == ("value" in steps[-1]) and ("subgoal_loss" in metrics) == ("subgoal" in steps[-1])
+
+
 def test_train_subgoal_draws_every_diffusion_step():
     """The denoising loss trains on steps drawn uniformly from all N indices. Catches index 0 (step i = 1) never drawn."""
     trainer = _trainer()

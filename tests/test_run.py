@@ -34,6 +34,18 @@ def test_learn_with_dataset_pretrains_once(trained, dataset):
     assert model._n_subgoal_updates == 0  # no online subgoal training with a dataset by default
 
 
+def test_subgoal_pretrain_steps_trains_the_subgoal_policy_alone_when_v_has_none(dataset, tmp_path):
+    """``pretrain_steps=0, subgoal_pretrain_steps=30``: an offline phase of 30 steps that leaves V as it was."""
+    model = make_model(make_env(), offline_dataset=dataset, pretrain_steps=0, subgoal_pretrain_steps=30)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    value_before = [p.clone() for p in model.value_net.parameters()]
+    policy_before = [p.clone() for p in model.subgoal_policy.parameters()]
+    model.learn(1)
+    assert model._pretrained and column(read_csv(tmp_path / "progress.csv"), "pretrain/steps")[-1] == 30
+    assert all(th.equal(a, b) for a, b in zip(value_before, model.value_net.parameters(), strict=True))
+    assert any(not th.equal(a, b) for a, b in zip(policy_before, model.subgoal_policy.parameters(), strict=True))
+
+
 @pytest.fixture(scope="module")
 def online_model():
     """A model without dataset learned 200 steps (4 episodes), training from step 60."""

@@ -107,6 +107,10 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
     :param subgoal_interval: Env steps between two subgoal proposals (the reference re-plans every step: 1);
         subgoals are also refreshed at episode starts
     :param pretrain_steps: Offline gradient steps of V and of the subgoal policy, run once at the first ``learn``
+    :param subgoal_pretrain_steps: Offline gradient steps of the subgoal policy where they should differ from V's
+        ``pretrain_steps`` (None: the same). The offline phase then runs the larger number of steps, V's first and
+        the subgoal policy's last (on the most trained V): to tell apart what V's training and the subgoal policy's
+        buy
     :param pretrain_batch_size: Batch size of the offline models (paper: 1024; the CPU-sized defaults of
         ``pretrain_steps``, ``pretrain_batch_size`` and ``value_net_arch`` are those of the benchmarks, the paper's
         sizes are :data:`PAPER_SIZES`, meant for a GPU)
@@ -187,6 +191,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         subgoal_steps: int = 25,
         subgoal_interval: int = 1,
         pretrain_steps: int = 10_000,
+        subgoal_pretrain_steps: int | None = None,
         pretrain_batch_size: int = 256,
         value_net_arch: Sequence[int] = (256, 256),
         subgoal_net_arch: Sequence[int] = (256, 256),
@@ -253,6 +258,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         self.subgoal_steps = subgoal_steps
         self.subgoal_interval = subgoal_interval
         self.pretrain_steps = pretrain_steps
+        self.subgoal_pretrain_steps = subgoal_pretrain_steps
         self.pretrain_batch_size = pretrain_batch_size
         self.value_net_arch = tuple(value_net_arch)
         self.subgoal_net_arch = tuple(subgoal_net_arch)
@@ -396,7 +402,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         has_offline_data = False
         if not self._pretrained or self.online_subgoal_training:
             has_offline_data = self._load_offline_dataset()
-        if not self._pretrained and self.pretrain_steps > 0 and has_offline_data:
+        if not self._pretrained and self._n_pretrain_steps() > 0 and has_offline_data:
             self.pretrain(progress_bar=progress_bar)
             self.start_time = time.time_ns()  # time/fps and time/time_elapsed count the online phase only
         return result
@@ -423,17 +429,23 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
             print(f"Offline dataset: {dataset.n_episodes} trajectories, {dataset.n_states} states")
         return True
 
+    def _n_pretrain_steps(self) -> int:
+        """Steps of the offline phase: the larger of V's and the subgoal policy's."""
+        return max(self.pretrain_steps, self.subgoal_pretrain_steps or 0)
+
     def pretrain(self, progress_bar: bool = False) -> dict[str, float]:
         """
-        Offline phase: ``pretrain_steps`` gradient steps of V and of the subgoal policy on the trajectory store,
-        logged under ``pretrain/``. ``learn`` calls it once; the flag is saved with the model.
+        Offline phase: ``pretrain_steps`` gradient steps of V and of the subgoal policy (``subgoal_pretrain_steps``
+        of it where given) on the trajectory store, logged under ``pretrain/``. ``learn`` calls it once; the flag is
+        saved with the model.
 
         :param progress_bar: Show a progress bar
         :return: The metrics of the last logging interval
         """
         metrics = self._subgoal_trainer.pretrain(
-            self.replay_buffer, self.pretrain_steps, self.pretrain_batch_size, self.logger, progress_bar
-        )
+            self.replay_buffer, self.pretrain_steps, self.pretrain_batch_size, self.logger, progress_bar,
+            n_subgoal_policy_steps=self.subgoal_pretrain_steps,
+        )  # fmt: skip
         self.replay_buffer.forget_intrinsic_rewards()  # computed with the V before this training, if any
         self._pretrained = True
         return metrics

@@ -142,10 +142,21 @@ class SubgoalTrainer:
             "subgoal_advantage": advantage.mean(),
         }
 
-    def train_step(self, source: TrajectoryBatchSource, batch_size: int) -> dict[str, th.Tensor]:
-        """One step of each model on fresh batches from ``source``."""
-        metrics = self.train_value(source.sample_value_batch(batch_size, self.gamma))
-        metrics.update(self.train_subgoal(source.sample_subgoal_batch(batch_size, self.subgoal_steps)))
+    def train_step(
+        self, source: TrajectoryBatchSource, batch_size: int, value: bool = True, subgoal_policy: bool = True
+    ) -> dict[str, th.Tensor]:
+        """
+        One step of each model on fresh batches from ``source`` (V first).
+
+        :param source: Replay buffer with the trajectories
+        :param batch_size: Batch size
+        :param value: Whether V takes its step
+        :param subgoal_policy: Whether the subgoal policy takes its step
+        :return: The metrics of the models that stepped, as 0-d tensors
+        """
+        metrics = self.train_value(source.sample_value_batch(batch_size, self.gamma)) if value else {}
+        if subgoal_policy:
+            metrics.update(self.train_subgoal(source.sample_subgoal_batch(batch_size, self.subgoal_steps)))
         return metrics
 
     def pretrain(
@@ -156,28 +167,35 @@ class SubgoalTrainer:
         logger: Logger | None = None,
         progress_bar: bool = False,
         log_interval: int = 1000,
+        n_subgoal_policy_steps: int | None = None,
     ) -> dict[str, float]:
         """
         Offline pretraining loop: ``n_steps`` steps of both models, logged as ``pretrain/<metric>``
         (averaged over each ``log_interval``) with ``pretrain/steps`` as the x axis and ``pretrain/time_elapsed`` (s).
+        With another number of subgoal-policy steps the loop runs the larger number of steps: V takes its steps first
+        and the subgoal policy its steps last, so that they see the most trained V.
 
         :param source: Replay buffer with the trajectories
-        :param n_steps: Number of gradient steps of each model
+        :param n_steps: Number of gradient steps of each model (of V alone when ``n_subgoal_policy_steps`` is given)
         :param batch_size: Batch size
         :param logger: SB3 logger (None: no logging)
         :param progress_bar: Show a tqdm progress bar
         :param log_interval: Steps between two logger dumps
+        :param n_subgoal_policy_steps: Number of gradient steps of the subgoal policy (None: ``n_steps``)
         :return: Metrics averaged over the last interval
         """
+        n_policy_steps = n_steps if n_subgoal_policy_steps is None else n_subgoal_policy_steps
+        n_total = max(n_steps, n_policy_steps)
+        first_policy_step = n_total - n_policy_steps + 1
         start = time.perf_counter()
         self.fit_normalizers(source.trajectories)
         window = TrainingMetrics()
         averages: dict[str, Any] = {}
         for step in make_progress_bar(
-            range(1, n_steps + 1), desc="pretraining V and subgoal policy", disable=not progress_bar
+            range(1, n_total + 1), desc="pretraining V and subgoal policy", disable=not progress_bar
         ):
-            window.add(step, self.train_step(source, batch_size))
-            if step % log_interval == 0 or step == n_steps:
+            window.add(step, self.train_step(source, batch_size, step <= n_steps, step >= first_policy_step))
+            if step % log_interval == 0 or step == n_total:
                 averages = window.read("pretraining" if self.check_finite else None)
                 if self.check_finite:
                     networks = {"value_net": self.value_net, "subgoal_policy": self.subgoal_policy}
