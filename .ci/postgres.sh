@@ -2,7 +2,8 @@
 # start_postgres exports SB3_DIFFSUBGOAL_POSTGRES_URL; stop_postgres stops the server and deletes its data.
 
 _as_postgres() {
-  if [ "$(id -u)" = 0 ]; then su postgres -s /bin/bash -c "$1"; else bash -c "$1"; fi
+  # from / : the postgres user may not enter the (mktemp, 0700) clone that CI runs in
+  if [ "$(id -u)" = 0 ]; then (cd / && su postgres -s /bin/bash -c "$1"); else bash -c "$1"; fi
 }
 
 start_postgres() {
