@@ -204,7 +204,8 @@ def plot_subgoal_steps(env: str, by_k: dict[int, list[dict]], path: str) -> str:
     axis.set_xlabel("subgoal step k (env steps between state and subgoal)")
     axis.set_ylabel("success rate (50 eval episodes)")
     axis.set_ylim(-0.02, 1.02)
-    axis.set_title(f"{env}: success vs k ({'/'.join(map(str, seeds))} seeds; bars: 95 % t-interval)", fontsize=10)
+    counts = f"{seeds[0]} seed{'s' if seeds[0] > 1 else ''}" if len(seeds) == 1 else f"{seeds[0]}-{seeds[-1]} seeds per k"
+    axis.set_title(f"{env}: success vs k ({counts}; bars: 95 % t-interval)", fontsize=10)
     axis.grid(alpha=0.3)
     figure.legend(loc="outside lower center", ncols=min(len(budgets), 3), fontsize=9)
     figure.savefig(path, dpi=110)
