@@ -205,7 +205,8 @@ def plot_subgoal_steps(env: str, by_k: dict[int, list[dict]], path: str) -> str:
     axis.set_ylabel("success rate (50 eval episodes)")
     axis.set_ylim(-0.02, 1.02)
     counts = f"{seeds[0]} seed{'s' if seeds[0] > 1 else ''}" if len(seeds) == 1 else f"{seeds[0]}-{seeds[-1]} seeds per k"
-    axis.set_title(f"{env}: success vs k ({counts}; bars: 95 % t-interval)", fontsize=10)
+    bars = "; bars: 95 % t-interval" if seeds[-1] > 1 else ""  # one seed everywhere: no interval to draw
+    axis.set_title(f"{env}: success vs k ({counts}{bars})", fontsize=10)
     axis.grid(alpha=0.3)
     figure.legend(loc="outside lower center", ncols=min(len(budgets), 3), fontsize=9)
     figure.savefig(path, dpi=110)
@@ -337,9 +338,7 @@ def natural_order(value) -> tuple:
     return tuple((0, int(part), "") if part.isdigit() else (1, 0, part) for part in re.split(r"(\d+)", value) if part)
 
 
-def table_variants(
-    grouped: dict[str, dict[str, list[dict]]], key: str, planned: dict[str, int] | None = None
-) -> str:
+def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str, planned: dict[str, int] | None = None) -> str:
     """
     Success of each variant at each evaluation: mean ± 95 % t-interval over seeds, per-seed finals, steps to 80 %.
 
@@ -347,6 +346,7 @@ def table_variants(
     :param key: The argument the variants differ in.
     :param planned: The variants a grid plans, with its number of seeds: the seeds column says how many of them ran,
         and a planned variant without runs gets a row saying so (per env of ``grouped``).
+    :return: The markdown table.
     """
     lines = [
         f"| env | `{key}` | seeds | success at each eval: mean ± 95 % CI (t, over seeds) | final per seed | steps to 80 % |",
@@ -617,13 +617,18 @@ class Study:
         return load_variant_results([os.path.join(results, folder) for folder in self.folders], self.key, self.algo)
 
     def planned(self) -> dict[str, int]:
-        """The grid's variants, by tag, with its number of seeds; none without ``grid``."""
+        """
+        :return: The variants of the grid that plans these runs, by tag, with its number of seeds; none without
+            ``grid``.
+        """
         if self.grid is None:
             return {}
-        here = str(Path(__file__).resolve().parent)  # grid.py is a script beside this one
-        if here not in sys.path:
-            sys.path.insert(0, here)
-        from grid import GRIDS  # here, not at the top: it imports train.py and Optuna, which only this table needs
+        here = str(Path(__file__).resolve().parent)  # grid.py (and the train.py it imports) are scripts beside this one
+        sys.path.insert(0, here)
+        try:
+            from grid import GRIDS  # here, not at the top: it imports train.py and Optuna, which only this table needs
+        finally:
+            sys.path.remove(here)
 
         grid = GRIDS[self.grid]
         return {f"_{name}": len(grid.seeds) for name, _ in grid.variants}
@@ -665,6 +670,11 @@ STUDIES = {
             ("unsuccess", ("_goal_6_6", "_unsuccess_6_6")),  # both on the one goal cell (6, 6)
             ("rnd", ("_k25", "_rnd_0.1")),
         ),
+    ),
+    # V's and the subgoal policy's pretraining counts apart on Large (grid pointmaze_large_split_pretrain, run with
+    # --results benchmarks/results/pointmaze_large_split_pretrain); its references are the pretrain_large study's
+    "split_pretrain_large": Study(
+        ("pointmaze_large_split_pretrain",), "tag", "diffsubgoal", grid="pointmaze_large_split_pretrain"
     ),
 }
 

@@ -28,7 +28,7 @@ from sb3_diffsubgoal.diffsubgoal import DiffSubgoal
         (dict(expectile=0.0), "expectile"),
         (dict(rnd_coef=-1), "rnd_coef"),
         (dict(pretrain_steps=-1), "pretrain_steps"),
-        (dict(subgoal_pretrain_steps=-1), "subgoal_pretrain_steps"),
+        (dict(subgoal_pretrain_steps=0), "subgoal_pretrain_steps"),
         (dict(subgoal_pretrain_steps=2.5), "subgoal_pretrain_steps"),
         (dict(guidance_coef_start=float("nan")), "guidance_coef_start"),
         (dict(subgoal_learning_rate=0.0), "subgoal_learning_rate"),

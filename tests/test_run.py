@@ -132,9 +132,9 @@ def test_fps_counts_online_steps_and_pretraining_has_its_own_clock(dataset, tmp_
     model.set_logger(configure(str(tmp_path), ["csv"]))
     original = trainer.SubgoalTrainer.train_step
 
-    def slow_step(self, source, batch_size):
+    def slow_step(self, source, batch_size, **stepping):
         time.sleep(0.02)  # 100 pretraining steps take >= 2 s
-        return original(self, source, batch_size)
+        return original(self, source, batch_size, **stepping)
 
     monkeypatch.setattr(trainer.SubgoalTrainer, "train_step", slow_step)
     model.learn(150, log_interval=1)

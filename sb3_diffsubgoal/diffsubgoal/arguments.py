@@ -36,8 +36,9 @@ def check_hyperparameters(model: Any) -> None:
         if not np.isfinite(value) or value < 0:
             raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
     steps = model.subgoal_pretrain_steps
-    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 0):
-        raise ValueError(f"subgoal_pretrain_steps must be None or an integer >= 0, got {steps!r}")
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1):
+        # 0 would leave an untrained subgoal policy proposing the subgoals online
+        raise ValueError(f"subgoal_pretrain_steps must be None or an integer >= 1, got {steps!r}")
     if model.guidance_goal not in GUIDANCE_GOALS:
         raise ValueError(f"guidance_goal must be one of {GUIDANCE_GOALS}, got {model.guidance_goal!r}")
     if not 0.0 < model.expectile < 1.0:

@@ -106,11 +106,12 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         AntMaze-Ultra, 15 for Fetch and Sawyer); also the scale of the HER offsets
     :param subgoal_interval: Env steps between two subgoal proposals (the reference re-plans every step: 1);
         subgoals are also refreshed at episode starts
-    :param pretrain_steps: Offline gradient steps of V and of the subgoal policy, run once at the first ``learn``
+    :param pretrain_steps: Offline gradient steps of V (and of the subgoal policy, unless ``subgoal_pretrain_steps``
+        is given), run once at the first ``learn``
     :param subgoal_pretrain_steps: Offline gradient steps of the subgoal policy where they should differ from V's
         ``pretrain_steps`` (None: the same). The offline phase then runs the larger number of steps, V's first and
-        the subgoal policy's last (on the most trained V): to tell apart what V's training and the subgoal policy's
-        buy
+        the subgoal policy's last: with fewer steps the policy trains on the most trained V, with more its first
+        ones see V still training. To tell apart what V's training and the subgoal policy's buy
     :param pretrain_batch_size: Batch size of the offline models (paper: 1024; the CPU-sized defaults of
         ``pretrain_steps``, ``pretrain_batch_size`` and ``value_net_arch`` are those of the benchmarks, the paper's
         sizes are :data:`PAPER_SIZES`, meant for a GPU)
@@ -443,9 +444,13 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         :return: The metrics of the last logging interval
         """
         metrics = self._subgoal_trainer.pretrain(
-            self.replay_buffer, self.pretrain_steps, self.pretrain_batch_size, self.logger, progress_bar,
+            self.replay_buffer,
+            self.pretrain_steps,
+            self.pretrain_batch_size,
+            self.logger,
+            progress_bar,
             n_subgoal_policy_steps=self.subgoal_pretrain_steps,
-        )  # fmt: skip
+        )
         self.replay_buffer.forget_intrinsic_rewards()  # computed with the V before this training, if any
         self._pretrained = True
         return metrics

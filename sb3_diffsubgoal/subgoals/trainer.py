@@ -170,10 +170,11 @@ class SubgoalTrainer:
         n_subgoal_policy_steps: int | None = None,
     ) -> dict[str, float]:
         """
-        Offline pretraining loop: ``n_steps`` steps of both models, logged as ``pretrain/<metric>``
-        (averaged over each ``log_interval``) with ``pretrain/steps`` as the x axis and ``pretrain/time_elapsed`` (s).
-        With another number of subgoal-policy steps the loop runs the larger number of steps: V takes its steps first
-        and the subgoal policy its steps last, so that they see the most trained V.
+        Offline pretraining loop: ``n_steps`` steps of V and ``n_subgoal_policy_steps`` of the subgoal policy (by
+        default as many), logged as ``pretrain/<metric>`` (averaged over each ``log_interval``) with
+        ``pretrain/steps`` as the x axis and ``pretrain/time_elapsed`` (s). With two different counts the loop runs
+        the larger one: V takes its steps first and the subgoal policy its steps last (fewer policy steps all see the
+        most trained V; more, and the first ones see V still training).
 
         :param source: Replay buffer with the trajectories
         :param n_steps: Number of gradient steps of each model (of V alone when ``n_subgoal_policy_steps`` is given)
@@ -194,7 +195,9 @@ class SubgoalTrainer:
         for step in make_progress_bar(
             range(1, n_total + 1), desc="pretraining V and subgoal policy", disable=not progress_bar
         ):
-            window.add(step, self.train_step(source, batch_size, step <= n_steps, step >= first_policy_step))
+            window.add(
+                step, self.train_step(source, batch_size, value=step <= n_steps, subgoal_policy=step >= first_policy_step)
+            )
             if step % log_interval == 0 or step == n_total:
                 averages = window.read("pretraining" if self.check_finite else None)
                 if self.check_finite:
