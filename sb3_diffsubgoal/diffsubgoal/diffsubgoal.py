@@ -25,7 +25,11 @@ from sb3_diffsubgoal.common.guards import check_finite_parameters
 from sb3_diffsubgoal.common.metrics import TrainingMetrics
 from sb3_diffsubgoal.common.rnd import RND
 from sb3_diffsubgoal.common.utils import adam_kwargs, flat_dim, high_level_state
-from sb3_diffsubgoal.common.wrappers import VecSuccessInfoWrapper, add_success_info_to_eval_envs
+from sb3_diffsubgoal.common.wrappers import (
+    CONTINUING_GOAL_ENV_PREFIXES,
+    VecSuccessInfoWrapper,
+    add_success_info_to_eval_envs,
+)
 from sb3_diffsubgoal.datasets import check_dataset_source, load_dataset_source
 from sb3_diffsubgoal.datasets.sources import DatasetSource
 from sb3_diffsubgoal.diffsubgoal.arguments import check_goal_space, check_hyperparameters, her_buffer_kwargs
@@ -53,8 +57,6 @@ PAPER_SIZES: dict[str, Any] = {
     "batch_size": 1024,
     "policy_kwargs": {"net_arch": [512, 512, 512]},
 }
-# Env families whose gym.make default keeps an episode going after the goal is reached
-CONTINUING_BY_DEFAULT = ("PointMaze", "AntMaze")
 
 
 class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
@@ -218,7 +220,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
     ) -> None:
         if isinstance(env, str):
             register_robotics_envs()  # SB3 makes the env with gym.make: gymnasium-robotics' ids must be registered
-        if isinstance(env, str) and env.startswith(CONTINUING_BY_DEFAULT):
+        if isinstance(env, str) and env.startswith(CONTINUING_GOAL_ENV_PREFIXES):
             warnings.warn(
                 f"env={env!r} is made by gym.make with its defaults, so continuing_task=True: episodes do not end at the "
                 f"goal. Pass make_goal_env({env!r}, continuing_task=False) (sb3_diffsubgoal.common.wrappers) to end "
