@@ -21,6 +21,11 @@ NON_NEGATIVE_NUMBERS = (
 )
 
 
+def _is_positive_integer(value: Any) -> bool:
+    """An int (numpy's too, not a bool) >= 1."""
+    return not isinstance(value, bool) and isinstance(value, int | np.integer) and bool(value >= 1)
+
+
 def check_hyperparameters(model: Any) -> None:
     """
     Reject DiffSubgoal hyperparameters outside their domain, naming the argument and the value.
@@ -29,15 +34,15 @@ def check_hyperparameters(model: Any) -> None:
     """
     for name in POSITIVE_INTEGERS:
         value = getattr(model, name)
-        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        if not _is_positive_integer(value):
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     for name in NON_NEGATIVE_NUMBERS:
         value = getattr(model, name)
         if not np.isfinite(value) or value < 0:
             raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
     steps = model.subgoal_pretrain_steps
-    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1):
-        # 0 would leave an untrained subgoal policy proposing the subgoals online
+    # 0 would leave an untrained subgoal policy proposing the subgoals online
+    if steps is not None and not _is_positive_integer(steps):
         raise ValueError(f"subgoal_pretrain_steps must be None or an integer >= 1, got {steps!r}")
     if model.guidance_goal not in GUIDANCE_GOALS:
         raise ValueError(f"guidance_goal must be one of {GUIDANCE_GOALS}, got {model.guidance_goal!r}")
