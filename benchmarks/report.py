@@ -107,6 +107,24 @@ def curve_matrix(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     return steps, success
 
 
+def _success_figure():
+    """A figure of the learning-curve size with one axis of success rate in [0, 1]: ``(figure, axis)``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(6, 4.6), layout="constrained")
+    FigureCanvasAgg(figure)
+    axis = figure.add_subplot()
+    axis.set_ylabel("success rate (50 eval episodes)")
+    axis.set_ylim(-0.02, 1.02)
+    axis.grid(alpha=0.3)
+    return figure, axis
+
+
+def _seeds(n: int) -> str:
+    return f"{n} seed{'s' if n > 1 else ''}"
+
+
 def plot_env(env: str, algos: dict[str, list[dict]], path: str, sort: bool = True) -> str:
     """
     Learning curves: success at each evaluation, mean over seeds with a 95 % t-interval band.
@@ -117,26 +135,18 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str, sort: bool = Tru
     :param sort: Curves in ``LABELS``' order (else in ``algos``' order).
     :return: ``path``.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(6, 4.6), layout="constrained")
-    FigureCanvasAgg(figure)
-    axis = figure.add_subplot()
+    figure, axis = _success_figure()
     curves = sorted(algos.items(), key=lambda item: label_order(item[0])) if sort else algos.items()
     for algo, runs in curves:
         steps, success = curve_matrix(runs)
         mean, half_width = np.array([mean_and_ci(success[:, index]) for index in range(len(steps))]).T
-        seeds = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
+        seeds = _seeds(len(runs))
         color = COLORS[label_order(algo)[0] % len(COLORS)] if algo in LABELS else None  # the same in every figure
         (line,) = axis.plot(steps, mean, marker="o", color=color, label=f"{LABELS.get(algo, algo)} ({seeds})")
         color = line.get_color()  # the band in its curve's colour, also where the colour cycle chose it
         axis.fill_between(steps, np.clip(mean - half_width, 0, 1), np.clip(mean + half_width, 0, 1), color=color, alpha=0.2)
     axis.set_xlabel("online env steps")
-    axis.set_ylabel("success rate (50 eval episodes)")
-    axis.set_ylim(-0.02, 1.02)
     axis.set_title(f"{env} (mean over seeds, shaded: 95 % t-interval)", fontsize=10)
-    axis.grid(alpha=0.3)
     widest = max(len(label) for label in axis.get_legend_handles_labels()[1])
     # below the axes, so it never covers a curve; one column when two of the labels would not fit side by side
     figure.legend(loc="outside lower center", ncols=2 if widest <= 34 else 1, fontsize=9)
@@ -178,12 +188,7 @@ def plot_subgoal_steps(env: str, by_k: dict[int, list[dict]], path: str) -> str:
     :param path: PNG to write.
     :return: ``path``.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(6, 4.6), layout="constrained")
-    FigureCanvasAgg(figure)
-    axis = figure.add_subplot()
+    figure, axis = _success_figure()
     ks = np.array(list(by_k))
     curves = {k: curve_matrix(runs) for k, runs in by_k.items()}
     budgets = sorted(set.intersection(*(set(steps.tolist()) for steps, _ in curves.values())))
@@ -202,12 +207,9 @@ def plot_subgoal_steps(env: str, by_k: dict[int, list[dict]], path: str) -> str:
     axis.set_xticks(ks, [str(k) for k in ks])
     axis.minorticks_off()
     axis.set_xlabel("subgoal step k (env steps between state and subgoal)")
-    axis.set_ylabel("success rate (50 eval episodes)")
-    axis.set_ylim(-0.02, 1.02)
-    counts = f"{seeds[0]} seed{'s' if seeds[0] > 1 else ''}" if len(seeds) == 1 else f"{seeds[0]}-{seeds[-1]} seeds per k"
+    counts = _seeds(seeds[0]) if len(seeds) == 1 else f"{seeds[0]}-{seeds[-1]} seeds per k"
     bars = "; bars: 95 % t-interval" if seeds[-1] > 1 else ""  # one seed everywhere: no interval to draw
     axis.set_title(f"{env}: success vs k ({counts}{bars})", fontsize=10)
-    axis.grid(alpha=0.3)
     figure.legend(loc="outside lower center", ncols=min(len(budgets), 3), fontsize=9)
     figure.savefig(path, dpi=110)
     return path
