@@ -84,6 +84,14 @@ ENV_SETTINGS = {
     "PointMaze_Large-v3": "--steps 30000 --eval-freq 5000",
 }
 
+# The paper's Fig. 10 switches, as grid variants: no subgoals (the env goal goes to the low level, guidance kept), no
+# exploration guidance (c = 0 throughout), neither
+SWITCH_ABLATIONS = (
+    ("no_subgoals", """--algo-kwargs '{"use_subgoals": false}'"""),
+    ("no_guidance", """--algo-kwargs '{"guidance_coef_start": 0.0, "guidance_coef_end": 0.0}'"""),
+    ("neither", """--algo-kwargs '{"use_subgoals": false, "guidance_coef_start": 0.0, "guidance_coef_end": 0.0}'"""),
+)
+
 GRIDS = {
     "sawyerreach": Grid(envs=("SawyerReach-v1",)),
     "fetchreach": Grid(envs=("FetchReach-v4",)),
@@ -98,9 +106,7 @@ GRIDS = {
         cell_args="--steps 30000 --eval-freq 10000",
         variants=(
             *((f"k{k}", f"--subgoal-steps {k}") for k in (5, 15, 25, 50, 100)),
-            ("no_subgoals", """--algo-kwargs '{"use_subgoals": false}'"""),
-            ("no_guidance", """--algo-kwargs '{"guidance_coef_start": 0.0, "guidance_coef_end": 0.0}'"""),
-            ("neither", """--algo-kwargs '{"use_subgoals": false, "guidance_coef_start": 0.0, "guidance_coef_end": 0.0}'"""),
+            *SWITCH_ABLATIONS,
             ("mini", "--corrupt mini"),
             ("incomplete", "--corrupt incomplete"),
             ("noisy", "--corrupt noisy"),
@@ -167,6 +173,17 @@ GRIDS = {
         algos=("diffsubgoal_no_dataset", "sac_her"),
         seeds=(0, 1, 2),
         cell_args="--steps 30000 --eval-freq 10000",
+    ),
+    # The method's ablations on a Fetch env (issue 11 asks for one beside the maze): k and the two switches on
+    # FetchReach at its paper-envs settings (k = 15 there, so k15 is the reference; 50-step episodes, so k50 points
+    # at an episode's last states). About 15 min per cell on this machine
+    "ablations_fetchreach": Grid(
+        envs=("FetchReach-v4",),
+        algos=("diffsubgoal",),
+        variants=(
+            *((f"k{k}", f"--subgoal-steps {k}") for k in (5, 15, 50)),
+            *SWITCH_ABLATIONS,
+        ),
     ),
 }
 

@@ -673,6 +673,15 @@ STUDIES = {
             ("rnd", ("_k25", "_rnd_0.1")),
         ),
     ),
+    # The same method ablations on FetchReach (grid ablations_fetchreach, --results
+    # benchmarks/results/ablations_fetchreach): the reference is k = 15, FetchReach's setting in the paper-envs grid
+    "ablations_fetchreach": Study(
+        ("ablations_fetchreach",),
+        "tag",
+        "diffsubgoal",
+        grid="ablations_fetchreach",
+        figures=(("switches", ("_k15", "_no_subgoals", "_no_guidance", "_neither")),),
+    ),
     # V's and the subgoal policy's pretraining counts apart on Large (grid pointmaze_large_split_pretrain, run with
     # --results benchmarks/results/pointmaze_large_split_pretrain); its references are the pretrain_large study's
     "split_pretrain_large": Study(
