@@ -209,6 +209,17 @@ def cell_arguments(env: str, algo: str, seed: int, results: Path, cell_args: str
     ]  # fmt: skip
 
 
+def grid_cell_arguments(grid: Grid, cell: dict, results: Path, cell_args: str) -> list[str]:
+    """
+    The ``train.py`` arguments of one cell of ``grid``: its env's settings, the grid's ``cell_args``, its variant's
+    arguments and result tag, then the worker's ``cell_args``.
+
+    :param cell: The cell's values by dimension name (``Grid.search_space``'s keys)
+    """
+    variant = f"{dict(grid.variants)[cell['variant']]} --tag _{cell['variant']}" if "variant" in cell else ""
+    return cell_arguments(cell["env"], cell["algo"], cell["seed"], results, f"{grid.cell_args} {variant} {cell_args}")
+
+
 def same_settings(planned: argparse.Namespace, result: dict) -> bool:
     """Whether a result file measured what the planned cell would: same settings and the same step budget."""
     done = argparse.Namespace(**result["args"])
@@ -234,8 +245,7 @@ def run_cell(trial: optuna.Trial, grid: Grid, results: Path, cell_args: str) -> 
     if running:
         trial.study.stop()
         raise optuna.TrialPruned(f"cell {name} is running in trial {running[0]}; nothing left to start")
-    variant = f"{dict(grid.variants)[cell['variant']]} --tag _{cell['variant']}" if "variant" in cell else ""
-    arguments = cell_arguments(env, algo, seed, results, f"{grid.cell_args} {variant} {cell_args}")
+    arguments = grid_cell_arguments(grid, cell, results, cell_args)
     planned = build_parser().parse_args(arguments)
     result_file = results / f"{env}_{algo}_seed{seed}{planned.tag}.json"
     if result_file.exists() and same_settings(planned, json.loads(result_file.read_text())):

@@ -323,3 +323,25 @@ def test_the_oracle_high_level_walks_the_shortest_path() -> None:
         np.testing.assert_allclose(subgoal[0], maze.cell_rowcol_to_xy(np.array(cell)), atol=1e-6)
     for cells_ahead in (6, 9):
         np.testing.assert_allclose(subgoal_oracle.oracle_subgoals(planner, cells_ahead)(observation, True)[0], goal, atol=1e-6)
+
+
+def test_every_planned_cell_parses_and_names_real_constructor_arguments(tmp_path: Path) -> None:
+    """A typo in a grid (an unknown flag, bad JSON, a DiffSubgoal keyword that does not exist) fails here, not hours
+    into a worker's queue."""
+    import inspect
+
+    from sb3_diffsubgoal import DiffSubgoal
+
+    grid_module = _load_grid()
+    parameters = set(inspect.signature(DiffSubgoal.__init__).parameters)
+    for name, grid in grid_module.GRIDS.items():
+        tags = [variant for variant, _ in grid.variants]
+        assert len(tags) == len(set(tags)), f"grid {name}: a variant name twice"
+        for values in grid.cells():
+            cell = dict(zip(grid.search_space(), values, strict=True))
+            planned = grid_module.build_parser().parse_args(grid_module.grid_cell_arguments(grid, cell, tmp_path, ""))
+            if "variant" in cell:
+                assert planned.tag == f"_{cell['variant']}"
+            if planned.algo == "diffsubgoal":
+                unknown = set(json.loads(planned.algo_kwargs)) - parameters
+                assert not unknown, f"grid {name}, cell {cell}: not DiffSubgoal arguments: {unknown}"
