@@ -599,6 +599,8 @@ OTHER_TABLES = {
     "subgoal_validity": ("subgoal_validity_*.json", table_subgoal_validity),
     # the high level of the 10k- and 40k-update Large models (benchmarks/subgoal_validity.py on their checkpoints)
     "subgoal_validity_pretrain": ("pointmaze_large_pretrain/subgoal_validity_*.json", table_subgoal_validity),
+    # the high level of the k-ablation's trained cells (files named subgoal_validity_k<k, 3 digits>_seed<seed>.json)
+    "subgoal_validity_k": ("ablations_medium/subgoal_validity_*.json", table_subgoal_validity),
 }
 
 
