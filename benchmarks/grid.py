@@ -84,6 +84,12 @@ ENV_SETTINGS = {
     "PointMaze_Large-v3": "--steps 30000 --eval-freq 5000",
 }
 
+
+def subgoal_step_variants(*ks: int) -> tuple[tuple[str, str], ...]:
+    """The k-ablation's grid variants, ``k<k>`` each with ``--subgoal-steps <k>`` (the paper's Fig. 9)."""
+    return tuple((f"k{k}", f"--subgoal-steps {k}") for k in ks)
+
+
 # The paper's Fig. 10 switches, as grid variants: no subgoals (the env goal goes to the low level, guidance kept), no
 # exploration guidance (c = 0 throughout), neither
 SWITCH_ABLATIONS = (
@@ -105,7 +111,7 @@ GRIDS = {
         algos=("diffsubgoal",),
         cell_args="--steps 30000 --eval-freq 10000",
         variants=(
-            *((f"k{k}", f"--subgoal-steps {k}") for k in (5, 15, 25, 50, 100)),
+            *subgoal_step_variants(5, 15, 25, 50, 100),
             *SWITCH_ABLATIONS,
             ("mini", "--corrupt mini"),
             ("incomplete", "--corrupt incomplete"),
@@ -181,7 +187,7 @@ GRIDS = {
         envs=("FetchReach-v4",),
         algos=("diffsubgoal",),
         variants=(
-            *((f"k{k}", f"--subgoal-steps {k}") for k in (5, 15, 50)),
+            *subgoal_step_variants(5, 15, 50),
             *SWITCH_ABLATIONS,
         ),
     ),

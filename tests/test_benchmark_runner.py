@@ -6,6 +6,7 @@ killed worker's cell up again through the Optuna storage's heartbeat, killing th
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import signal
@@ -18,6 +19,8 @@ import numpy as np
 import optuna
 import pytest
 import torch as th
+
+from sb3_diffsubgoal import DiffSubgoal
 
 REPO = Path(__file__).resolve().parent.parent
 TRAIN = REPO / "benchmarks" / "train.py"
@@ -328,10 +331,6 @@ def test_the_oracle_high_level_walks_the_shortest_path() -> None:
 def test_every_planned_cell_parses_and_names_real_constructor_arguments(tmp_path: Path) -> None:
     """A typo in a grid (an unknown flag, bad JSON, a DiffSubgoal keyword that does not exist) fails here, not hours
     into a worker's queue."""
-    import inspect
-
-    from sb3_diffsubgoal import DiffSubgoal
-
     grid_module = _load_grid()
     parameters = set(inspect.signature(DiffSubgoal.__init__).parameters)
     for name, grid in grid_module.GRIDS.items():
