@@ -42,6 +42,7 @@ LABELS = {
     "sac_rnd": "SB3 SAC+RND",
     "sac_her": "SB3 SAC+HER",
     "sac_her_rnd": "SB3 SAC+HER+RND",
+    "sac_her_zoo_recipe": "SB3 SAC+HER, rl-zoo3's recipe (its train CLI)",
     "ris": "RIS",
     "explore": "ExPLORe",
     "awac": "AWAC (d3rlpy)",
@@ -58,6 +59,7 @@ INPUTS = {
     "sac_rnd": "none",
     "sac_her": "none",
     "sac_her_rnd": "none",
+    "sac_her_zoo_recipe": "none",
     "ris": "none",
     "explore": "dataset with actions ({dataset_steps} transitions; rewards from hindsight goals + RND bonus)",
     **dict.fromkeys(
