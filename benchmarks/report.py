@@ -43,6 +43,8 @@ LABELS = {
     "sac_her": "SB3 SAC+HER",
     "sac_her_rnd": "SB3 SAC+HER+RND",
     "sac_her_zoo_recipe": "SB3 SAC+HER, rl-zoo3's recipe (its train CLI)",
+    "sac_her_zoo_recipe_net256": "SB3 SAC+HER, rl-zoo3's recipe, 2x256 networks",
+    "sac_her_zoo_recipe_no_normalize": "SB3 SAC+HER, rl-zoo3's recipe without VecNormalize",
     "ris": "RIS",
     "explore": "ExPLORe",
     "awac": "AWAC (d3rlpy)",
@@ -59,7 +61,7 @@ INPUTS = {
     "sac_rnd": "none",
     "sac_her": "none",
     "sac_her_rnd": "none",
-    "sac_her_zoo_recipe": "none",
+    **dict.fromkeys(("sac_her_zoo_recipe", "sac_her_zoo_recipe_net256", "sac_her_zoo_recipe_no_normalize"), "none"),
     "ris": "none",
     "explore": "dataset with actions ({dataset_steps} transitions; rewards from hindsight goals + RND bonus)",
     **dict.fromkeys(
@@ -86,8 +88,8 @@ def load_results(folder: str) -> dict[str, dict[str, list[dict]]]:
     return grouped
 
 
-# One colour per algorithm of LABELS (matplotlib's ten, then five more), so no two share one
-COLORS = (*(f"C{index}" for index in range(10)), "black", "lime", "navy", "gold", "teal")
+# One colour per algorithm of LABELS (matplotlib's ten, then seven more), so no two share one
+COLORS = (*(f"C{index}" for index in range(10)), "black", "lime", "navy", "gold", "teal", "maroon", "olive")
 
 
 def run_label(run: dict) -> str:
