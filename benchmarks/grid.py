@@ -191,6 +191,13 @@ GRIDS = {
             *SWITCH_ABLATIONS,
         ),
     ),
+    # DiffSubgoal's low level with inputs normalised by the dataset's statistics (normalize_low_level) on FetchReach,
+    # where SB3's SAC+HER needs VecNormalize (rl-zoo3's recipe; benchmarks/zoo): against the paper-envs cells
+    "fetchreach_normalized": Grid(
+        envs=("FetchReach-v4",),
+        algos=("diffsubgoal",),
+        variants=(("normalized", """--algo-kwargs '{"normalize_low_level": true}'"""),),
+    ),
 }
 
 

@@ -362,9 +362,10 @@ def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str, planned:
     for env, variants in sorted(grouped.items()):
         for variant in sorted(variants.keys() | planned.keys(), key=natural_order):
             runs = variants.get(variant, [])
+            shown = f"`{variant}`" if variant else "(no tag)"
             of_planned = f" of {planned[variant]}" if variant in planned else ""
             if not runs:
-                lines.append(f"| {env} | `{variant}` | 0{of_planned} | not run | - | - |")
+                lines.append(f"| {env} | {shown} | 0{of_planned} | not run | - | - |")
                 continue
             steps, success = curve_matrix(runs)
             cells = []
@@ -374,7 +375,7 @@ def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str, planned:
                 cells.append(f"{_steps(int(step))}: {mean:.2f}{interval}")
             finals = ", ".join(f"{run['curve'][-1]['success_rate']:.2f} (seed {run['seed']})" for run in runs)
             lines.append(
-                f"| {env} | `{variant}` | {len(runs)}{of_planned} | {'; '.join(cells)} | {finals} |"
+                f"| {env} | {shown} | {len(runs)}{of_planned} | {'; '.join(cells)} | {finals} |"
                 f" {steps_to(steps, success, 0.8)} |"
             )
     return "\n".join(lines)
@@ -620,9 +621,12 @@ class Study:
     figures: tuple[tuple[str, tuple], ...] = ()
     # the benchmarks/grid.py grid that plans these runs (``key`` "tag"): its table lists every variant of the grid
     grid: str | None = None
+    # the envs it is about (its folders may hold others); none: every env of its folders
+    envs: tuple[str, ...] = ()
 
     def load(self, results: str) -> dict[str, dict[str, list[dict]]]:
-        return load_variant_results([os.path.join(results, folder) for folder in self.folders], self.key, self.algo)
+        grouped = load_variant_results([os.path.join(results, folder) for folder in self.folders], self.key, self.algo)
+        return {env: variants for env, variants in grouped.items() if not self.envs or env in self.envs}
 
     def planned(self) -> dict[str, int]:
         """
@@ -642,8 +646,8 @@ class Study:
         return {f"_{name}": len(grid.seeds) for name, _ in grid.variants}
 
     def label(self, value) -> str:
-        """A curve's label: the tag without its underscore (``k5``), else ``key=value``."""
-        return value.lstrip("_") if self.key == "tag" else f"{self.key}={value}"
+        """A curve's label: the tag without its underscore (``k5``; ``default`` for no tag), else ``key=value``."""
+        return (value.lstrip("_") or "default") if self.key == "tag" else f"{self.key}={value}"
 
     def figure_groups(self, variants: dict[str, list[dict]]) -> dict[str, dict[str, list[dict]]]:
         """
@@ -687,6 +691,11 @@ STUDIES = {
         "diffsubgoal",
         grid="ablations_fetchreach",
         figures=(("switches", ("_k15", "_no_subgoals", "_no_guidance", "_neither")),),
+    ),
+    # The low level's input normalisation on FetchReach (grid fetchreach_normalized, --results
+    # benchmarks/results/fetchreach_normalized) against the paper-envs DiffSubgoal cells (no tag: "default")
+    "normalize_low_level": Study(
+        ("paper_envs", "fetchreach_normalized"), "tag", "diffsubgoal", grid="fetchreach_normalized", envs=("FetchReach-v4",)
     ),
     # V's and the subgoal policy's pretraining counts apart on Large (grid pointmaze_large_split_pretrain, run with
     # --results benchmarks/results/pointmaze_large_split_pretrain); its references are the pretrain_large study's

@@ -34,7 +34,7 @@ from sb3_diffsubgoal.datasets import check_dataset_source, load_dataset_source
 from sb3_diffsubgoal.datasets.sources import DatasetSource
 from sb3_diffsubgoal.diffsubgoal.arguments import check_goal_space, check_hyperparameters, her_buffer_kwargs
 from sb3_diffsubgoal.diffsubgoal.guided_sac import GuidedSAC
-from sb3_diffsubgoal.diffsubgoal.policies import DiffSubgoalPolicy, MultiInputPolicy
+from sb3_diffsubgoal.diffsubgoal.policies import DiffSubgoalPolicy, MultiInputPolicy, NormalizedCombinedExtractor
 from sb3_diffsubgoal.diffsubgoal.subgoal_tracking import (
     SubgoalState,
     advance_subgoals,
@@ -142,6 +142,11 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
     :param subgoal_seed: Seed of the subgoal noise used by deterministic predictions
     :param use_subgoals: Let the high-level policy propose subgoals; False: the low level pursues the env's goal, the
         guidance critic and V still on it (the paper's "no subgoals" ablation)
+    :param normalize_low_level: Normalise the inputs of the low-level SAC (actor, critics, guidance critic) per key
+        with the offline dataset's statistics (``achieved_goal`` and ``desired_goal`` both with the achieved goals'),
+        fitted once when the dataset is first loaded and saved with the model
+        (:class:`~sb3_diffsubgoal.diffsubgoal.policies.NormalizedCombinedExtractor`); what ``VecNormalize`` gives SB3's
+        SAC+HER. Needs ``offline_dataset``. Default False (the behaviour of the committed benchmarks)
     :param check_finite: Stop training with :class:`~sb3_diffsubgoal.common.guards.NonFiniteTrainingError` at a NaN
         or infinite loss (checked after every ``train`` call online, every logging interval in pretraining) or
         parameter (every ``parameter_check_interval`` online updates and every pretraining logging interval), naming
@@ -215,6 +220,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         goal_threshold: float | None = None,
         subgoal_seed: int = 0,
         use_subgoals: bool = True,
+        normalize_low_level: bool = False,
         check_finite: bool = True,
         _init_setup_model: bool = True,
     ) -> None:
@@ -282,9 +288,11 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         self.goal_threshold = goal_threshold
         self.subgoal_seed = subgoal_seed
         self.use_subgoals = use_subgoals
+        self.normalize_low_level = normalize_low_level
         self.check_finite = check_finite
         # Saved training state
         self._pretrained = False
+        self._low_level_normalized = False  # the low level's input statistics are fitted (normalize_low_level)
         self._n_subgoal_updates = 0
         # Transient rollout state (not saved)
         self._rollout_state: SubgoalState | None = None
@@ -317,6 +325,20 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
             self.subgoal_steps, self.goal_threshold, self.online_subgoal_training, self.replay_buffer_kwargs
         )
         self._check_offline_dataset()
+        if self.normalize_low_level:
+            self._use_normalized_extractor()
+
+    def _use_normalized_extractor(self) -> None:
+        """With ``normalize_low_level``: the low level's features extractor is a NormalizedCombinedExtractor."""
+        if self.offline_dataset is None:
+            raise ValueError("normalize_low_level=True needs an offline_dataset: the input statistics come from it")
+        extractor = self.policy_kwargs.get("features_extractor_class", NormalizedCombinedExtractor)
+        if not (isinstance(extractor, type) and issubclass(extractor, NormalizedCombinedExtractor)):
+            raise ValueError(
+                f"normalize_low_level=True uses policy_kwargs['features_extractor_class']=NormalizedCombinedExtractor "
+                f"(or a subclass), got {extractor!r}"
+            )
+        self.policy_kwargs = {**self.policy_kwargs, "features_extractor_class": extractor}  # the caller's dict unchanged
 
     def _check_offline_dataset(self) -> None:
         """Cheap checks now (dims of an in-memory dataset, the file exists, the spec parses); the data is loaded at learn()."""
@@ -428,9 +450,21 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
             allow_env_mismatch=self.allow_dataset_env_mismatch,
         )
         self.replay_buffer.add_trajectories(dataset)
+        if self.normalize_low_level and not self._low_level_normalized:
+            self._fit_low_level_normalizers(dataset.observation, dataset.achieved_goal)
         if self.verbose >= 1:
             print(f"Offline dataset: {dataset.n_episodes} trajectories, {dataset.n_states} states")
         return True
+
+    def _fit_low_level_normalizers(self, observations: np.ndarray, achieved_goals: np.ndarray) -> None:
+        """Fit every NormalizedCombinedExtractor of the policy (online and target networks alike) once."""
+        data = {"observation": observations, "achieved_goal": achieved_goals, "desired_goal": achieved_goals}
+        extractors = [module for module in self.policy.modules() if isinstance(module, NormalizedCombinedExtractor)]
+        if not extractors:
+            raise ValueError("normalize_low_level=True but the policy has no NormalizedCombinedExtractor to fit")
+        for extractor in extractors:
+            extractor.fit(data)
+        self._low_level_normalized = True
 
     def _n_pretrain_steps(self) -> int:
         """Steps of the offline phase: the larger of V's and the subgoal policy's."""
