@@ -196,7 +196,15 @@ GRIDS = {
     "fetchreach_normalized": Grid(
         envs=("FetchReach-v4",),
         algos=("diffsubgoal",),
-        variants=(("normalized", """--algo-kwargs '{"normalize_low_level": true}'"""),),
+        variants=(
+            ("normalized", """--algo-kwargs '{"normalize_low_level": true}'"""),
+            # no subgoals and no guidance on the normalised low level: how near is it to SAC+HER with VecNormalize?
+            (
+                "neither_normalized",
+                """--algo-kwargs '{"normalize_low_level": true, "use_subgoals": false, "guidance_coef_start": 0.0, """
+                """"guidance_coef_end": 0.0}'""",
+            ),
+        ),
     ),
 }
 
