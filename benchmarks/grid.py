@@ -204,6 +204,16 @@ GRIDS = {
                 """--algo-kwargs '{"normalize_low_level": true, "use_subgoals": false, "guidance_coef_start": 0.0, """
                 """"guidance_coef_end": 0.0}'""",
             ),
+            # both with rl-zoo3's SAC gamma and learning rate for FetchReach (benchmarks/zoo/sac_fetchreach.yml)
+            (
+                "normalized_gamma095_lr1e-3",
+                """--algo-kwargs '{"normalize_low_level": true, "gamma": 0.95, "learning_rate": 0.001}'""",
+            ),
+            (
+                "neither_normalized_gamma095_lr1e-3",
+                """--algo-kwargs '{"normalize_low_level": true, "use_subgoals": false, "guidance_coef_start": 0.0, """
+                """"guidance_coef_end": 0.0, "gamma": 0.95, "learning_rate": 0.001}'""",
+            ),
         ),
     ),
 }
