@@ -79,6 +79,11 @@ FetchReach-v4:
   offline_dataset: "generated:FetchReach-v4?n_steps=100000&seed=0"
   replay_buffer_class: DiffSubgoalHerReplayBuffer
   subgoal_steps: 15
+  # the low level's inputs normalised by the dataset, with rl-zoo3's SAC gamma and learning rate for FetchReach:
+  # 1.00 success from 3k online steps on every seed measured, against 0.70 at 6k without (benchmark.md)
+  normalize_low_level: true
+  gamma: 0.95
+  learning_rate: !!float 1e-3
   pretrain_steps: 5000
   pretrain_batch_size: 256
   value_net_arch: [256, 256]
