@@ -90,13 +90,30 @@ def subgoal_step_variants(*ks: int) -> tuple[tuple[str, str], ...]:
     return tuple((f"k{k}", f"--subgoal-steps {k}") for k in ks)
 
 
-# The paper's Fig. 10 switches, as grid variants: no subgoals (the env goal goes to the low level, guidance kept), no
-# exploration guidance (c = 0 throughout), neither
-SWITCH_ABLATIONS = (
-    ("no_subgoals", """--algo-kwargs '{"use_subgoals": false}'"""),
-    ("no_guidance", """--algo-kwargs '{"guidance_coef_start": 0.0, "guidance_coef_end": 0.0}'"""),
-    ("neither", """--algo-kwargs '{"use_subgoals": false, "guidance_coef_start": 0.0, "guidance_coef_end": 0.0}'"""),
-)
+# The paper's Fig. 10 switches: no subgoals (the env goal goes to the low level, guidance kept), no exploration
+# guidance (c = 0 throughout), neither
+SWITCHES = {
+    "no_subgoals": {"use_subgoals": False},
+    "no_guidance": {"guidance_coef_start": 0.0, "guidance_coef_end": 0.0},
+    "neither": {"use_subgoals": False, "guidance_coef_start": 0.0, "guidance_coef_end": 0.0},
+}
+
+
+def algo_kwargs_argument(algo_kwargs: dict) -> str:
+    """``--algo-kwargs '<json>'`` for a cell's arguments (empty when there are none)."""
+    return f"--algo-kwargs {shlex.quote(json.dumps(algo_kwargs, sort_keys=True))}" if algo_kwargs else ""
+
+
+def switch_variants(base: dict | None = None) -> tuple[tuple[str, str], ...]:
+    """The Fig. 10 switches as grid variants, each over the constructor arguments ``base`` (a variant's own
+    ``--algo-kwargs`` replaces the cell's, so the base is merged into each)."""
+    return tuple((name, algo_kwargs_argument({**(base or {}), **switch})) for name, switch in SWITCHES.items())
+
+
+SWITCH_ABLATIONS = switch_variants()
+
+# hyperparams/diffsubgoal.yml's FetchReach-v4 settings beyond the paper-envs ones (fetchreach_normalized's best cells)
+FETCHREACH_TUNED = {"normalize_low_level": True, "gamma": 0.95, "learning_rate": 0.001}
 
 GRIDS = {
     "sawyerreach": Grid(envs=("SawyerReach-v1",)),
@@ -189,6 +206,18 @@ GRIDS = {
         variants=(
             *subgoal_step_variants(5, 15, 50),
             *SWITCH_ABLATIONS,
+        ),
+    ),
+    # The same ablations on the shipped FetchReach settings (FETCHREACH_TUNED, hyperparams/diffsubgoal.yml): their k = 15
+    # and "neither" cells are fetchreach_normalized's normalized_gamma095_lr1e-3 and neither_normalized_gamma095_lr1e-3
+    "ablations_fetchreach_tuned": Grid(
+        envs=("FetchReach-v4",),
+        algos=("diffsubgoal",),
+        cell_args=algo_kwargs_argument(FETCHREACH_TUNED),
+        variants=(
+            ("k5", f"--subgoal-steps 5 {algo_kwargs_argument(FETCHREACH_TUNED)}"),
+            ("k50", f"--subgoal-steps 50 {algo_kwargs_argument(FETCHREACH_TUNED)}"),
+            *(variant for variant in switch_variants(FETCHREACH_TUNED) if variant[0] != "neither"),
         ),
     ),
     # DiffSubgoal's low level with inputs normalised by the dataset's statistics (normalize_low_level) on FetchReach,
