@@ -1,7 +1,7 @@
 PY ?= python
 
 pytest:
-	OMP_NUM_THREADS=1 $(PY) -m pytest -v --durations=15
+	OMP_NUM_THREADS=1 $(PY) -m pytest -v -n 2 --dist loadfile --no-loadscope-reorder --durations=15
 
 pytest-fast:
 	OMP_NUM_THREADS=1 $(PY) -m pytest -m "not slow" --durations=15

@@ -19,6 +19,17 @@ from sb3_diffsubgoal.datasets import generate_dataset
 
 th.set_num_threads(1)
 
+# The modules that take minutes on 2 cores, run first: the test command spreads whole modules over two pytest-xdist
+# processes (-n 2 --dist loadfile --no-loadscope-reorder: each takes the next module in collection order when it is
+# free), so starting these first keeps one process from being left alone with one of them at the end
+LONGEST_MODULES = ("test_learning.py", "test_benchmark_runner.py", "test_zoo.py", "test_crash_resume.py", "test_gcsl.py")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Put the tests of :data:`LONGEST_MODULES` first, in that order; the rest keep theirs (the sort is stable)."""
+    rank = {name: position for position, name in enumerate(LONGEST_MODULES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_MODULES)))
+
 
 @pytest.fixture(scope="module")
 def dataset():
