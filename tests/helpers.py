@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import copy
 import csv
+import importlib
+import sys
+from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -123,3 +127,17 @@ def assert_same(a, b, name: str = "") -> None:
         assert th.equal(a, b), name
     else:
         assert a == b, name
+
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def import_benchmark_script(name: str) -> ModuleType:
+    """Import ``benchmarks/<name>.py`` as the module ``name`` (the scripts import their siblings, such as
+    ``provenance``, so ``benchmarks/`` is on ``sys.path`` while it loads)."""
+    folder = str(REPO / "benchmarks")
+    sys.path.insert(0, folder)
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(folder)

@@ -19,10 +19,10 @@ import numpy as np
 import optuna
 import pytest
 import torch as th
+from helpers import REPO, import_benchmark_script
 
 from sb3_diffsubgoal import DiffSubgoal
 
-REPO = Path(__file__).resolve().parent.parent
 TRAIN = REPO / "benchmarks" / "train.py"
 GRID = REPO / "benchmarks" / "grid.py"
 # Tiny cells: 3 evaluations of 400 steps on UMaze (episodes last up to 300 steps, so learning starts after one)
@@ -154,7 +154,7 @@ def test_grid_takes_up_a_killed_workers_cell(tmp_path: Path) -> None:
 
 def test_grid_variants_run_with_their_arguments_and_tags(tmp_path: Path, monkeypatch) -> None:
     """A grid's variants are a dimension of its cells: each runs with its own train.py arguments and result tag."""
-    grid_module = _load_grid()
+    grid_module = import_benchmark_script("grid")
     monkeypatch.setenv("PYTHONPATH", str(REPO))
     grid = grid_module.Grid(
         envs=("PointMaze_UMaze-v3",),
@@ -184,7 +184,7 @@ def test_grid_runs_a_part_of_its_variants_and_names_unknown_ones(tmp_path: Path)
 
 
 def test_a_failed_cell_does_not_stop_the_grid_and_is_queued_again(tmp_path: Path, monkeypatch) -> None:
-    grid_module = _load_grid()
+    grid_module = import_benchmark_script("grid")
     monkeypatch.setenv("PYTHONPATH", str(REPO))
     grid = grid_module.Grid(
         envs=("PointMaze_UMaze-v3",),
@@ -208,21 +208,12 @@ def test_a_failed_cell_does_not_stop_the_grid_and_is_queued_again(tmp_path: Path
     assert len(failed) == 2 and all(trial.params == broken for trial in failed)
 
 
-def _load_grid():
-    sys.path.insert(0, str(REPO / "benchmarks"))
-    try:
-        import grid
-    finally:
-        sys.path.remove(str(REPO / "benchmarks"))
-    return grid
-
-
 def test_data_of_another_generator_version_are_other_settings(tmp_path: Path) -> None:
     """
     A result or checkpoint made from data of an older generator version is not taken for today's: AntMaze's generator
     is at version 2 (fewer flips), so its files from before the version was recorded (version 1) do not match.
     """
-    grid_module = _load_grid()
+    grid_module = import_benchmark_script("grid")
     parse = grid_module.build_parser().parse_args
     antmaze = parse(["--algo", "diffsubgoal", "--env", "AntMaze_UMaze-v5", "--out-dir", str(tmp_path)])
     pointmaze = parse(["--algo", "diffsubgoal", "--env", "PointMaze_UMaze-v3", "--out-dir", str(tmp_path)])
@@ -252,7 +243,7 @@ def test_sac_rnd_is_sac_with_the_bonus_and_no_her(tmp_path: Path) -> None:
     from sb3_diffsubgoal.common.rnd import RNDRewardWrapper
     from sb3_diffsubgoal.common.wrappers import make_goal_env
 
-    _load_grid()
+    import_benchmark_script("grid")
     train = sys.modules["train"]
     args = train.build_parser().parse_args(
         ["--algo", "sac_rnd", "--env", "PointMaze_UMaze-v3", *"--net-width 16 --batch-size 16 --learning-starts 30".split()]
@@ -270,7 +261,7 @@ def test_goal_cell_fixes_the_goal_and_unsuccess_drops_the_trajectories_reaching_
     from sb3_diffsubgoal.common.wrappers import make_goal_env
     from sb3_diffsubgoal.datasets import corrupt, generate_dataset
 
-    _load_grid()
+    import_benchmark_script("grid")
     train = sys.modules["train"]
     parse = train.build_parser().parse_args
     args = parse(["--algo", "diffsubgoal", "--env", "PointMaze_Medium-v3", "--goal-cell", "6", "6", "--corrupt", "unsuccess"])
@@ -331,7 +322,7 @@ def test_the_oracle_high_level_walks_the_shortest_path() -> None:
 def test_every_planned_cell_parses_and_names_real_constructor_arguments(tmp_path: Path) -> None:
     """A typo in a grid (an unknown flag, bad JSON, a DiffSubgoal keyword that does not exist) fails here, not hours
     into a worker's queue."""
-    grid_module = _load_grid()
+    grid_module = import_benchmark_script("grid")
     parameters = set(inspect.signature(DiffSubgoal.__init__).parameters)
     for name, grid in grid_module.GRIDS.items():
         tags = [variant for variant, _ in grid.variants]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
 import subprocess
@@ -11,22 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import REPO, import_benchmark_script
 
-REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "benchmarks" / "results"
 BENCHMARK_MD = REPO / "benchmark.md"
 
 
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(f"_benchmarks_{name}", REPO / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-report = _load("report")
-provenance = _load("provenance")
+report = import_benchmark_script("report")
+provenance = import_benchmark_script("provenance")
 
 
 def result_blocks() -> list[tuple[str, dict | None]]:

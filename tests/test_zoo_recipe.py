@@ -14,19 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from helpers import REPO, import_benchmark_script
 
-REPO = Path(__file__).resolve().parent.parent
 SCRIPT = REPO / "benchmarks" / "zoo_recipe.py"
 FETCH_RECIPE = REPO / "benchmarks" / "zoo" / "sac_fetchreach.yml"
-
-
-def _zoo_recipe():
-    sys.path.insert(0, str(REPO / "benchmarks"))  # the script imports its sibling provenance.py
-    try:
-        import zoo_recipe
-    finally:
-        sys.path.remove(str(REPO / "benchmarks"))
-    return zoo_recipe
 
 
 def _write_evaluations(path: Path, **arrays) -> Path:
@@ -43,7 +34,7 @@ def test_the_curve_is_the_success_mean_of_each_evaluation(tmp_path):
         ep_lengths=np.full((2, 4), 50),
         successes=np.array([[0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 1.0, 1.0]]),
     )
-    curve = _zoo_recipe().curve_from_evaluations(path)
+    curve = import_benchmark_script("zoo_recipe").curve_from_evaluations(path)
     assert [point["steps"] for point in curve] == [1000, 2000]
     assert [point["success_rate"] for point in curve] == [0.0, 0.75]
     assert curve[1]["mean_return"] == pytest.approx(-14.0)
@@ -54,14 +45,14 @@ def test_evaluations_without_successes_are_refused_by_name(tmp_path):
         tmp_path / "evaluations.npz", timesteps=np.array([1000]), results=np.zeros((1, 2)), ep_lengths=np.ones((1, 2))
     )
     with pytest.raises(ValueError, match=r"evaluations\.npz.*successes"):
-        _zoo_recipe().curve_from_evaluations(path)
+        import_benchmark_script("zoo_recipe").curve_from_evaluations(path)
 
 
 def test_a_conf_without_the_env_is_refused_by_name(tmp_path):
     conf = tmp_path / "recipe.yml"
     conf.write_text(yaml.safe_dump({"FetchPush-v4": {"n_timesteps": 10}}))
     with pytest.raises(ValueError, match=r"recipe\.yml.*FetchReach-v4.*FetchPush-v4"):
-        _zoo_recipe().recipe(str(conf), "FetchReach-v4")
+        import_benchmark_script("zoo_recipe").recipe(str(conf), "FetchReach-v4")
 
 
 def test_the_committed_fetchreach_recipe_is_rl_zoo3s():
