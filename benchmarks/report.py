@@ -45,6 +45,8 @@ LABELS = {
     "sac_her_zoo_recipe": "SB3 SAC+HER, rl-zoo3's recipe (its train CLI)",
     "sac_her_zoo_recipe_net256": "SB3 SAC+HER, rl-zoo3's recipe, 2x256 networks",
     "sac_her_zoo_recipe_no_normalize": "SB3 SAC+HER, rl-zoo3's recipe without VecNormalize",
+    "sac_her_zoo_recipe_normalized": "SB3 SAC+HER, rl-zoo3's FetchReach recipe (VecNormalize, 2x256)",
+    "sac_her_zoo_vecnormalize": "SB3 SAC+HER with VecNormalize (rl-zoo3's train)",
     "ris": "RIS",
     "explore": "ExPLORe",
     "awac": "AWAC (d3rlpy)",
@@ -61,7 +63,7 @@ INPUTS = {
     "sac_rnd": "none",
     "sac_her": "none",
     "sac_her_rnd": "none",
-    **dict.fromkeys(("sac_her_zoo_recipe", "sac_her_zoo_recipe_net256", "sac_her_zoo_recipe_no_normalize"), "none"),
+    **{algo: "none" for algo in LABELS if algo.startswith("sac_her_zoo_")},  # the rl-zoo3 runs of benchmarks/zoo
     "ris": "none",
     "explore": "dataset with actions ({dataset_steps} transitions; rewards from hindsight goals + RND bonus)",
     **dict.fromkeys(
@@ -88,8 +90,19 @@ def load_results(folder: str) -> dict[str, dict[str, list[dict]]]:
     return grouped
 
 
-# One colour per algorithm of LABELS (matplotlib's ten, then seven more), so no two share one
-COLORS = (*(f"C{index}" for index in range(10)), "black", "lime", "navy", "gold", "teal", "maroon", "olive")
+# One colour per algorithm of LABELS (matplotlib's ten, then named ones), so no two share one
+COLORS = (
+    *(f"C{index}" for index in range(10)),
+    "black",
+    "lime",
+    "navy",
+    "gold",
+    "teal",
+    "maroon",
+    "olive",
+    "magenta",
+    "sienna",
+)
 
 
 def run_label(run: dict) -> str:
@@ -710,6 +723,9 @@ COMPARISONS = {
     "paper_envs": "paper_envs",
     "no_dataset": "no_dataset",
     "sac_her_zoo": "fetchreach_sac_her_zoo",
+    # SB3 SAC+HER with VecNormalize through rl-zoo3's train (benchmarks/zoo: its FetchReach recipe on SawyerReach, the
+    # harness's settings plus VecNormalize on PointMaze Medium) beside copies of the harness's cells
+    "zoo_recipe": "zoo_recipes",
     "no_subgoals": "fetchreach_no_subgoals",
     "maze": "pointmaze_large",
 }
