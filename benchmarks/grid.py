@@ -220,6 +220,14 @@ GRIDS = {
             *(variant for variant in switch_variants(FETCHREACH_TUNED) if variant[0] != "neither"),
         ),
     ),
+    # The shipped FetchReach settings (FETCHREACH_TUNED) on SawyerReach, against the paper-envs cells: rl-zoo3's
+    # FetchReach recipe lifts SAC+HER there too (benchmarks/zoo/sac_her_normalized_sawyerreach.yml)
+    "sawyerreach_tuned": Grid(
+        envs=("SawyerReach-v1",),
+        algos=("diffsubgoal",),
+        seeds=(0, 1, 2),
+        variants=(("normalized_gamma095_lr1e-3", algo_kwargs_argument(FETCHREACH_TUNED)),),
+    ),
     # DiffSubgoal's low level with inputs normalised by the dataset's statistics (normalize_low_level) on FetchReach,
     # where SB3's SAC+HER needs VecNormalize (rl-zoo3's recipe; benchmarks/zoo): against the paper-envs cells
     "fetchreach_normalized": Grid(

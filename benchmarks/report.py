@@ -710,6 +710,10 @@ STUDIES = {
     "normalize_low_level": Study(
         ("paper_envs", "fetchreach_normalized"), "tag", "diffsubgoal", grid="fetchreach_normalized", envs=("FetchReach-v4",)
     ),
+    # The same on SawyerReach (grid sawyerreach_tuned, --results benchmarks/results/sawyerreach_tuned)
+    "normalize_low_level_sawyerreach": Study(
+        ("paper_envs", "sawyerreach_tuned"), "tag", "diffsubgoal", grid="sawyerreach_tuned", envs=("SawyerReach-v1",)
+    ),
     # V's and the subgoal policy's pretraining counts apart on Large (grid pointmaze_large_split_pretrain, run with
     # --results benchmarks/results/pointmaze_large_split_pretrain); its references are the pretrain_large study's
     "split_pretrain_large": Study(
