@@ -705,6 +705,22 @@ STUDIES = {
         grid="ablations_fetchreach",
         figures=(("switches", ("_k15", "_no_subgoals", "_no_guidance", "_neither")),),
     ),
+    # The same ablations on the shipped FetchReach settings (grid ablations_fetchreach_tuned, --results
+    # benchmarks/results/ablations_fetchreach_tuned), whose folder also holds copies of its reference cells from
+    # fetchreach_normalized: k = 15 (normalized_gamma095_lr1e-3) and neither (neither_normalized_gamma095_lr1e-3)
+    "ablations_fetchreach_tuned": Study(
+        ("ablations_fetchreach_tuned",),
+        "tag",
+        "diffsubgoal",
+        grid="ablations_fetchreach_tuned",
+        figures=(
+            ("k", ("_k5", "_normalized_gamma095_lr1e-3", "_k50")),
+            (
+                "switches",
+                ("_normalized_gamma095_lr1e-3", "_no_subgoals", "_no_guidance", "_neither_normalized_gamma095_lr1e-3"),
+            ),
+        ),
+    ),
     # The low level's input normalisation on FetchReach (grid fetchreach_normalized, --results
     # benchmarks/results/fetchreach_normalized) against the paper-envs DiffSubgoal cells (no tag: "default")
     "normalize_low_level": Study(
