@@ -174,23 +174,34 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str, sort: bool = Tru
 SUBGOAL_STEP_TAG = re.compile(r"_k(\d+)")  # the tags of the k-ablation's cells (benchmarks/grid.py ablations_medium)
 
 
-def subgoal_step_runs(variants: dict[str, list[dict]]) -> dict[int, list[dict]]:
+def subgoal_step_runs(variants: dict[str, list[dict]], reference: str | None = None) -> dict[int, list[dict]]:
     """
     The k-ablation's runs of a study keyed by result tag (``Study.key == "tag"``).
 
     :param variants: Runs by result tag; those tagged ``_k<N>`` are the k-ablation's, the others are left out.
+    :param reference: A tag without ``_k<N>`` whose runs belong to the k-ablation too, at the ``subgoal_steps`` they
+        ran with (a reference cell of another grid, such as a copied one).
     :return: The runs by their ``subgoal_steps`` k, sorted by k.
-    :raises ValueError: When a ``_k<N>`` run's ``subgoal_steps`` is not N.
+    :raises ValueError: When a ``_k<N>`` run's ``subgoal_steps`` is not N, or the reference's runs have more than
+        one ``subgoal_steps``.
     """
     by_k = {}
     for tag, runs in variants.items():
         match = SUBGOAL_STEP_TAG.fullmatch(tag)
-        if match is None:
+        if tag == reference:
+            ks = {run["args"]["subgoal_steps"] for run in runs}
+            if len(ks) != 1:
+                raise ValueError(f"the reference tag {tag!r} has runs with several subgoal_steps: {sorted(ks)}")
+            k = ks.pop()
+        elif match is None:
             continue
-        k = int(match.group(1))
+        else:
+            k = int(match.group(1))
         wrong = [run["_file"] for run in runs if run["args"]["subgoal_steps"] != k]
         if wrong:
             raise ValueError(f"tag {tag!r} names subgoal_steps={k}, but these results have another: {wrong}")
+        if k in by_k:
+            raise ValueError(f"two tags of the k-ablation have subgoal_steps={k} (one is {tag!r})")
         by_k[k] = runs
     return dict(sorted(by_k.items()))
 
@@ -636,6 +647,8 @@ class Study:
     grid: str | None = None
     # the envs it is about (its folders may hold others); none: every env of its folders
     envs: tuple[str, ...] = ()
+    # a tag without _k<N> whose runs join the success-against-k figure at their subgoal_steps (a copied reference)
+    k_reference: str | None = None
 
     def load(self, results: str) -> dict[str, dict[str, list[dict]]]:
         grouped = load_variant_results([os.path.join(results, folder) for folder in self.folders], self.key, self.algo)
@@ -713,8 +726,9 @@ STUDIES = {
         "tag",
         "diffsubgoal",
         grid="ablations_fetchreach_tuned",
+        k_reference="_normalized_gamma095_lr1e-3",
         figures=(
-            ("k", ("_k5", "_normalized_gamma095_lr1e-3", "_k50")),
+            ("subgoal_steps", ("_k5", "_normalized_gamma095_lr1e-3", "_k50")),
             (
                 "switches",
                 ("_normalized_gamma095_lr1e-3", "_no_subgoals", "_no_guidance", "_neither_normalized_gamma095_lr1e-3"),
@@ -846,7 +860,7 @@ def draw_figures(results: str, figures: str) -> list[str]:
             for group, labelled in study.figure_groups(variants).items():
                 path = os.path.join(figures, f"{env}_{name}{'_' + group if group else ''}.png")
                 drawn.append(plot_env(env, labelled, path, sort=not study.figures))
-            by_k = subgoal_step_runs(variants) if study.key == "tag" else {}
+            by_k = subgoal_step_runs(variants, study.k_reference) if study.key == "tag" else {}
             if len(by_k) > 1:
                 drawn.append(plot_subgoal_steps(env, by_k, os.path.join(figures, f"{env}_{name}_k.png")))
     return drawn

@@ -223,6 +223,26 @@ def test_the_k_ablation_is_drawn_from_its_k_tagged_cells(tmp_path):
         report.subgoal_step_runs(variants)
 
 
+def test_a_reference_tag_joins_the_k_ablation_at_its_own_subgoal_steps(tmp_path):
+    """A study's ``k_reference`` (a copied cell of another grid, tag without ``_k<N>``) is the point at its k."""
+    folder = tmp_path / "ablations_fetchreach_tuned"
+    for seed in (0, 1):
+        write_run(folder, "diffsubgoal", seed, [0.4, 1.0], tag="_k5", env="FetchReach-v4", subgoal_steps=5)
+        write_run(folder, "diffsubgoal", seed, [0.3, 0.9], tag="_tuned", env="FetchReach-v4", subgoal_steps=15)
+    write_run(folder, "diffsubgoal", 0, [0.0, 0.0], tag="_no_guidance", env="FetchReach-v4", subgoal_steps=15)
+    variants = report.Study(("ablations_fetchreach_tuned",), "tag", "diffsubgoal").load(str(tmp_path))["FetchReach-v4"]
+    assert list(report.subgoal_step_runs(variants)) == [5]
+    by_k = report.subgoal_step_runs(variants, reference="_tuned")
+    assert list(by_k) == [5, 15] and [run["curve"][-1]["success_rate"] for run in by_k[15]] == [0.9, 0.9]
+    # A reference whose runs disagree on k is refused, and so is one at a k that a _k<N> tag has already
+    write_run(folder, "diffsubgoal", 2, [0.3, 0.9], tag="_tuned", env="FetchReach-v4", subgoal_steps=25)
+    variants = report.Study(("ablations_fetchreach_tuned",), "tag", "diffsubgoal").load(str(tmp_path))["FetchReach-v4"]
+    with pytest.raises(ValueError, match="several subgoal_steps: \\[15, 25\\]"):
+        report.subgoal_step_runs(variants, reference="_tuned")
+    with pytest.raises(ValueError, match="two tags of the k-ablation have subgoal_steps=15"):
+        report.subgoal_step_runs({**variants, "_tuned": variants["_tuned"][:2], "_k15": variants["_tuned"][:2]}, "_tuned")
+
+
 def test_the_ablation_table_lists_every_planned_variant(tmp_path):
     """Variants of the ablations grid without result files are rows saying "not run"; seeds are counted against the plan."""
     folder = tmp_path / "ablations_medium"
