@@ -215,8 +215,7 @@ GRIDS = {
         algos=("diffsubgoal",),
         cell_args=algo_kwargs_argument(FETCHREACH_TUNED),
         variants=(
-            ("k5", f"--subgoal-steps 5 {algo_kwargs_argument(FETCHREACH_TUNED)}"),
-            ("k50", f"--subgoal-steps 50 {algo_kwargs_argument(FETCHREACH_TUNED)}"),
+            *subgoal_step_variants(5, 50),  # over cell_args' --algo-kwargs; the switches carry their own, merged
             *(variant for variant in switch_variants(FETCHREACH_TUNED) if variant[0] != "neither"),
         ),
     ),
@@ -234,23 +233,12 @@ GRIDS = {
         envs=("FetchReach-v4",),
         algos=("diffsubgoal",),
         variants=(
-            ("normalized", """--algo-kwargs '{"normalize_low_level": true}'"""),
+            ("normalized", algo_kwargs_argument({"normalize_low_level": True})),
             # no subgoals and no guidance on the normalised low level: how near is it to SAC+HER with VecNormalize?
-            (
-                "neither_normalized",
-                """--algo-kwargs '{"normalize_low_level": true, "use_subgoals": false, "guidance_coef_start": 0.0, """
-                """"guidance_coef_end": 0.0}'""",
-            ),
+            ("neither_normalized", algo_kwargs_argument({"normalize_low_level": True, **SWITCHES["neither"]})),
             # both with rl-zoo3's SAC gamma and learning rate for FetchReach (benchmarks/zoo/sac_fetchreach.yml)
-            (
-                "normalized_gamma095_lr1e-3",
-                """--algo-kwargs '{"normalize_low_level": true, "gamma": 0.95, "learning_rate": 0.001}'""",
-            ),
-            (
-                "neither_normalized_gamma095_lr1e-3",
-                """--algo-kwargs '{"normalize_low_level": true, "use_subgoals": false, "guidance_coef_start": 0.0, """
-                """"guidance_coef_end": 0.0, "gamma": 0.95, "learning_rate": 0.001}'""",
-            ),
+            ("normalized_gamma095_lr1e-3", algo_kwargs_argument(FETCHREACH_TUNED)),
+            ("neither_normalized_gamma095_lr1e-3", algo_kwargs_argument({**FETCHREACH_TUNED, **SWITCHES["neither"]})),
         ),
     ),
 }
