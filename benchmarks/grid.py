@@ -82,6 +82,9 @@ ENV_SETTINGS = {
     "PointMaze_UMaze-v3": "--steps 30000 --eval-freq 5000",
     "PointMaze_Medium-v3": "--steps 50000 --eval-freq 10000",
     "PointMaze_Large-v3": "--steps 30000 --eval-freq 5000",
+    # the package's 12 x 16 maze (sb3_diffsubgoal.envs.ultra), 1000-step episodes: the survey's 300k transitions;
+    # 40k pretraining updates (Large's V-horizon finding, about 200 Bellman backups) and the paper's Ultra k = 50
+    "PointMaze_Ultra-v3": "--steps 50000 --eval-freq 10000 --dataset-steps 300000 --pretrain-steps 40000 --subgoal-steps 50",
 }
 
 
@@ -185,6 +188,11 @@ GRIDS = {
     # d3rlpy's offline-to-online learners on the same maze and data (issue 11)
     "pointmaze_large_offline_to_online": Grid(
         envs=("PointMaze_Large-v3",), algos=("awac", "iql", "cql", "calql"), seeds=(0, 1)
+    ),
+    # PointMaze Ultra (issue 10): DiffSubgoal and SAC+HER first, SAC and SAC+HER+RND in the full grid, same folder
+    "pointmaze_ultra_core": Grid(envs=("PointMaze_Ultra-v3",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
+    "pointmaze_ultra": Grid(
+        envs=("PointMaze_Ultra-v3",), algos=("diffsubgoal", "sac_her", "sac", "sac_her_rnd"), seeds=(0, 1, 2)
     ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
