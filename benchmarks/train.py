@@ -52,7 +52,14 @@ from sb3_diffsubgoal import GCSL, RIS, DiffSubgoal, ExPLORe
 from sb3_diffsubgoal.common.evaluation import evaluate_success
 from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import ObservationDataset, cached_dataset_path, corrupt, generate_dataset, load_dataset
+from sb3_diffsubgoal.datasets import (
+    ObservationDataset,
+    cached_dataset_path,
+    corrupt,
+    dataset_env_kwargs,
+    generate_dataset,
+    load_dataset,
+)
 from sb3_diffsubgoal.datasets.cache import cache_file, write_atomically
 from sb3_diffsubgoal.datasets.generate import find_generator
 from sb3_diffsubgoal.envs.mazes import maze_layout
@@ -423,7 +430,8 @@ def main() -> None:
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)  # before the run: the code that runs
     os.makedirs(args.out_dir, exist_ok=True)
 
-    env_kwargs = goal_cell_kwargs(args)
+    # every algorithm sees the env as the data generator does (AntMaze: 27-D observations, no contact forces)
+    env_kwargs = {**dataset_env_kwargs(args.env), **goal_cell_kwargs(args)}
     env = make_goal_env(args.env, ends_at_goal=True, **env_kwargs)
     eval_env = Monitor(make_goal_env(args.env, ends_at_goal=True, **env_kwargs))
     run_name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}"

@@ -6,7 +6,7 @@ from helpers import MICRO, tiny_sac
 from stable_baselines3 import SAC
 
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import generate_dataset
+from sb3_diffsubgoal.datasets import DatasetError, dataset_env_kwargs, generate_dataset
 from sb3_diffsubgoal.datasets.generators.ant_controller import (
     WEIGHTS_FILE,
     AntWaypointController,
@@ -106,7 +106,10 @@ def test_antmaze_generator_matches_the_env_and_ends_episodes_at_flips(untrained_
     _, path = untrained_controller
     dataset = generate_dataset("AntMaze_UMaze-v5", n_steps=600, seed=1, progress_bar=False, controller_path=str(path))
     assert (dataset.observation_dim, dataset.goal_dim, dataset.n_transitions) == (27, 2, 600)
-    dataset.check_compatible(make_goal_env("AntMaze_UMaze-v5", include_cfrc_ext_in_observation=False).observation_space)
+    # the env as the generator records it (what benchmarks/train.py makes for every algorithm), not AntMaze's default
+    dataset.check_compatible(make_goal_env("AntMaze_UMaze-v5", **dataset_env_kwargs("AntMaze_UMaze-v5")).observation_space)
+    with pytest.raises(DatasetError, match="dim 27 in the dataset but the env 'observation' space has shape"):
+        dataset.check_compatible(make_goal_env("AntMaze_UMaze-v5").observation_space)
     flipped_episodes = 0
     for episode in dataset.iter_episodes():
         flipped = is_flipped(episode["observation"])

@@ -4,7 +4,7 @@ from sb3_diffsubgoal.datasets.cache import cached_dataset_path
 from sb3_diffsubgoal.datasets.corruptions import corrupt
 from sb3_diffsubgoal.datasets.format import DatasetError, ObservationDataset
 from sb3_diffsubgoal.datasets.formats.minari import export_to_minari, find_minari_dataset, minari_root
-from sb3_diffsubgoal.datasets.generate import generate_dataset, supported_env_ids
+from sb3_diffsubgoal.datasets.generate import dataset_env_kwargs, generate_dataset, supported_env_ids
 from sb3_diffsubgoal.datasets.loading import LoadOptions, detect_format, load_dataset
 from sb3_diffsubgoal.datasets.sources import (
     DatasetSource,
@@ -23,6 +23,7 @@ __all__ = [
     "cached_dataset_path",
     "check_dataset_source",
     "corrupt",
+    "dataset_env_kwargs",
     "detect_format",
     "export_to_minari",
     "find_minari_dataset",

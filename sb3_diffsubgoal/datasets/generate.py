@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from sb3_diffsubgoal.datasets.format import ObservationDataset
@@ -30,6 +30,8 @@ class GeneratorSpec:
     :param env_ids: Env ids known to work (listed in error messages).
     :param version: Version of what the generator produces: raised whenever a change makes it generate other data for
         the same arguments, so that cached datasets of an older version are not taken for the new ones.
+    :param env_kwargs: ``gym.make`` arguments that give the env the observations the generator records (AntMaze: no
+        contact forces, 27 dims); an agent trained on the data must see its env made with them
     """
 
     name: str
@@ -37,6 +39,7 @@ class GeneratorSpec:
     function: Callable[..., ObservationDataset]
     env_ids: tuple[str, ...]
     version: int = 1
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def matches(self, env_id: str) -> bool:
         """
@@ -52,7 +55,12 @@ _GENERATORS: list[GeneratorSpec] = []
 
 
 def register_generator(
-    name: str, prefix: str, function: Callable[..., ObservationDataset], env_ids: tuple[str, ...], version: int = 1
+    name: str,
+    prefix: str,
+    function: Callable[..., ObservationDataset],
+    env_ids: tuple[str, ...],
+    version: int = 1,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> None:
     """
     Register a generator for the env ids starting with ``prefix`` (later registrations take precedence).
@@ -62,8 +70,9 @@ def register_generator(
     :param function: The generator function.
     :param env_ids: Env ids known to work.
     :param version: Version of what it generates (see :class:`GeneratorSpec`).
+    :param env_kwargs: ``gym.make`` arguments of the env whose observations it records (see :class:`GeneratorSpec`).
     """
-    _GENERATORS.insert(0, GeneratorSpec(name, prefix, function, tuple(env_ids), version))
+    _GENERATORS.insert(0, GeneratorSpec(name, prefix, function, tuple(env_ids), version, dict(env_kwargs or {})))
 
 
 def supported_env_ids() -> list[str]:
@@ -86,6 +95,16 @@ def find_generator(env_id: str) -> GeneratorSpec:
         if spec.matches(env_id):
             return spec
     raise ValueError(f"no dataset generator for env id {env_id!r}; supported env ids: {', '.join(supported_env_ids())}")
+
+
+def dataset_env_kwargs(env_id: str) -> dict[str, Any]:
+    """
+    The ``gym.make`` arguments that give an env the observation layout of its generator's data.
+
+    :param env_id: Env id.
+    :return: The arguments, e.g. ``{"include_cfrc_ext_in_observation": False}`` for AntMaze (empty for most envs).
+    """
+    return dict(find_generator(env_id).env_kwargs)
 
 
 def generate_dataset(
@@ -122,4 +141,6 @@ register_generator("fetch", "Fetch", generate_fetch, FETCH_ENV_IDS)
 register_generator("sawyer", "SawyerReach", generate_sawyer, SAWYER_ENV_IDS)
 register_generator("kitchen", "FrankaKitchenGoal", generate_kitchen, KITCHEN_ENV_IDS)
 # version 2: the controller's actions scaled by DEFAULT_ACTION_SCALE (0.6) before the noise, for fewer flips
-register_generator("antmaze", "AntMaze_", generate_antmaze, ANTMAZE_ENV_IDS, version=2)
+register_generator(
+    "antmaze", "AntMaze_", generate_antmaze, ANTMAZE_ENV_IDS, version=2, env_kwargs={"include_cfrc_ext_in_observation": False}
+)
