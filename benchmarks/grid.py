@@ -85,6 +85,15 @@ ENV_SETTINGS = {
     # the package's 12 x 16 maze (sb3_diffsubgoal.envs.ultra), 1000-step episodes: the survey's 300k transitions;
     # 40k pretraining updates (Large's V-horizon finding, about 200 Bellman backups) and the paper's Ultra k = 50
     "PointMaze_Ultra-v3": "--steps 50000 --eval-freq 10000 --dataset-steps 300000 --pretrain-steps 40000 --subgoal-steps 50",
+    # AntMaze, FetchPickAndPlace and the kitchen at hyperparams/diffsubgoal.yml's data and pretraining, budgets cut to
+    # what sessions of CPU can advance (a cell resumes from its checkpoints across sessions): ~40 ms an online step
+    # here, so 100k steps are about 70 min of a core
+    "AntMaze_UMaze-v5": "--steps 300000 --eval-freq 25000 --dataset-steps 1000000 --pretrain-steps 20000 --subgoal-steps 25",
+    "AntMaze_Medium-v5": "--steps 500000 --eval-freq 50000 --dataset-steps 1000000 --pretrain-steps 20000 --subgoal-steps 25",
+    "FetchPickAndPlace-v4": "--steps 200000 --eval-freq 20000 --dataset-steps 500000 --pretrain-steps 20000 "
+    "--subgoal-steps 15",
+    "FrankaKitchenGoal-v1": "--steps 300000 --eval-freq 25000 --dataset-steps 100000 --pretrain-steps 20000 "
+    "--subgoal-steps 25",
 }
 
 
@@ -194,6 +203,11 @@ GRIDS = {
     "pointmaze_ultra": Grid(
         envs=("PointMaze_Ultra-v3",), algos=("diffsubgoal", "sac_her", "sac", "sac_her_rnd"), seeds=(0, 1, 2)
     ),
+    # The rest of the paper's CPU envs (issue 10), DiffSubgoal and SAC+HER first: hours per cell, run across sessions
+    "antmaze_umaze": Grid(envs=("AntMaze_UMaze-v5",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
+    "antmaze_medium": Grid(envs=("AntMaze_Medium-v5",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
+    "fetchpickandplace": Grid(envs=("FetchPickAndPlace-v4",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
+    "kitchen": Grid(envs=("FrankaKitchenGoal-v1",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
     # The paper's "RND" baseline (online SAC with the bonus, no HER) on the reach tasks, likewise
