@@ -762,6 +762,7 @@ COMPARISONS = {
     "zoo_recipe": "zoo_recipes",
     "no_subgoals": "fetchreach_no_subgoals",
     "maze": "pointmaze_large",
+    "ultra": "pointmaze_ultra",
 }
 
 # Re-runs of committed runs with newer code: section name -> results subfolder
