@@ -28,7 +28,8 @@ def test_dataset_inspect_reports_bad_file(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_id", ["PointMaze_UMaze-v3", "FetchReach-v4"])  # a maze's chain; a robot's goal panels
+# a maze's chain; a robot's goal panels; AntMaze, whose env must be made like its generator's (27-D, not 105-D)
+@pytest.mark.parametrize("env_id", ["PointMaze_UMaze-v3", "FetchReach-v4", "AntMaze_UMaze-v5"])
 def test_quickstart_runs_end_to_end(tmp_path, capsys, env_id):
     out_dir = str(tmp_path / "quick")
     args = ["quickstart", "--steps", "400", "--dataset-steps", "3000", "--pretrain-steps", "30", "--net-width", "16"]

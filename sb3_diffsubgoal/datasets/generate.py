@@ -102,9 +102,11 @@ def dataset_env_kwargs(env_id: str) -> dict[str, Any]:
     The ``gym.make`` arguments that give an env the observation layout of its generator's data.
 
     :param env_id: Env id.
-    :return: The arguments, e.g. ``{"include_cfrc_ext_in_observation": False}`` for AntMaze (empty for most envs).
+    :return: The arguments, e.g. ``{"include_cfrc_ext_in_observation": False}`` for AntMaze (empty for most envs, and
+        for envs without a generator: there are no generated data to match).
     """
-    return dict(find_generator(env_id).env_kwargs)
+    spec = next((spec for spec in _GENERATORS if spec.matches(env_id)), None)
+    return dict(spec.env_kwargs) if spec is not None else {}
 
 
 def generate_dataset(
