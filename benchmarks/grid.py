@@ -203,6 +203,12 @@ GRIDS = {
     "pointmaze_ultra": Grid(
         envs=("PointMaze_Ultra-v3",), algos=("diffsubgoal", "sac_her", "sac", "sac_her_rnd"), seeds=(0, 1, 2)
     ),
+    # Ultra's k = 50 subgoals are 1.65 m (cells: 1 m) from the state and 23 % lie in walls, while the same low level
+    # reaches 1.00 of the goals with oracle subgoals one cell ahead (benchmarks/subgoal_oracle.py): k = 25, as on Large,
+    # into its own results folder (the study ultra_subgoal_steps compares them)
+    "pointmaze_ultra_k25": Grid(
+        envs=("PointMaze_Ultra-v3",), algos=("diffsubgoal",), seeds=(0, 1, 2), variants=subgoal_step_variants(25)
+    ),
     # The rest of the paper's CPU envs (issue 10), DiffSubgoal and SAC+HER first: hours per cell, run across sessions
     "antmaze_umaze": Grid(envs=("AntMaze_UMaze-v5",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
     "antmaze_medium": Grid(envs=("AntMaze_Medium-v5",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
