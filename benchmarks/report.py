@@ -628,6 +628,8 @@ OTHER_TABLES = {
     "subgoal_validity": ("subgoal_validity_*.json", table_subgoal_validity),
     # the high level of the 10k- and 40k-update Large models (benchmarks/subgoal_validity.py on their checkpoints)
     "subgoal_validity_pretrain": ("pointmaze_large_pretrain/subgoal_validity_*.json", table_subgoal_validity),
+    # the high level of the Ultra cells (k = 50 and k = 25)
+    "subgoal_validity_ultra": ("pointmaze_ultra*/subgoal_validity_*.json", table_subgoal_validity),
     # the high level of the k-ablation's trained cells (files named subgoal_validity_k<k, 3 digits>_seed<seed>.json)
     "subgoal_validity_k": ("ablations_medium/subgoal_validity_*.json", table_subgoal_validity),
 }
@@ -695,6 +697,8 @@ STUDIES = {
     "guidance_goal": Study(("guidance_goal",), "guidance_goal"),
     # DiffSubgoal's pretraining budget on Large: the 10k-update cells of the comparison and the 40k-update ones
     "pretrain_large": Study(("pointmaze_large", "pointmaze_large_pretrain"), "pretrain_steps", "diffsubgoal"),
+    # DiffSubgoal's subgoal step on Ultra: the comparison's k = 50 cells and grid pointmaze_ultra_k25's k = 25 ones
+    "ultra_subgoal_steps": Study(("pointmaze_ultra", "pointmaze_ultra_k25"), "subgoal_steps", "diffsubgoal"),
     # The ablations grid (benchmarks/grid.py ablations_medium, run with --results benchmarks/results/ablations_medium):
     # one row and curve per variant, named by its result tag; the grid's variants that did not run get a row too
     "ablations_medium": Study(
