@@ -85,9 +85,9 @@ ENV_SETTINGS = {
     # the package's 12 x 16 maze (sb3_diffsubgoal.envs.ultra), 1000-step episodes: the survey's 300k transitions;
     # 40k pretraining updates (Large's V-horizon finding, about 200 Bellman backups) and the paper's Ultra k = 50
     "PointMaze_Ultra-v3": "--steps 50000 --eval-freq 10000 --dataset-steps 300000 --pretrain-steps 40000 --subgoal-steps 50",
-    # AntMaze, FetchPickAndPlace and the kitchen at hyperparams/diffsubgoal.yml's data and pretraining, budgets cut to
-    # what sessions of CPU can advance (a cell resumes from its checkpoints across sessions): ~40 ms an online step
-    # here, so 100k steps are about 70 min of a core
+    # AntMaze, FetchPickAndPlace and the kitchen at hyperparams/diffsubgoal.yml's data, pretraining and budgets
+    # (FetchPickAndPlace's cut from 1M to 200k): ~40 ms an online step here, so 100k steps are about 70 min of a core;
+    # a cell resumes from its checkpoints, across sessions
     "AntMaze_UMaze-v5": "--steps 300000 --eval-freq 25000 --dataset-steps 1000000 --pretrain-steps 20000 --subgoal-steps 25",
     "AntMaze_Medium-v5": "--steps 500000 --eval-freq 50000 --dataset-steps 1000000 --pretrain-steps 20000 --subgoal-steps 25",
     "FetchPickAndPlace-v4": "--steps 200000 --eval-freq 20000 --dataset-steps 500000 --pretrain-steps 20000 "

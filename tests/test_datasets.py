@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from helpers import ENV_ID as UMAZE
 
-from sb3_diffsubgoal.datasets import DatasetError, ObservationDataset, load_dataset, summarize_dataset
+from sb3_diffsubgoal.datasets import DatasetError, ObservationDataset, dataset_env_kwargs, load_dataset, summarize_dataset
 
 gym.register_envs(gymnasium_robotics)
 
@@ -94,6 +94,14 @@ def test_check_compatible_accepts_env_and_rejects_non_goal_space(umaze_space):
         dataset.check_compatible(
             gym.spaces.Dict({"observation": umaze_space["observation"], "achieved_goal": umaze_space["achieved_goal"]})
         )
+
+
+def test_dataset_env_kwargs_per_generator():
+    assert dataset_env_kwargs("AntMaze_Medium-v5") == {"include_cfrc_ext_in_observation": False}
+    assert dataset_env_kwargs(UMAZE) == {} and dataset_env_kwargs("FetchReach-v4") == {}
+    assert dataset_env_kwargs("CartPole-v1") == {}  # no generator, no generated data to match
+    dataset_env_kwargs("AntMaze_Medium-v5")["include_cfrc_ext_in_observation"] = True  # a copy: the registry keeps its own
+    assert dataset_env_kwargs("AntMaze_Medium-v5") == {"include_cfrc_ext_in_observation": False}
 
 
 def test_mismatched_lengths():

@@ -31,7 +31,7 @@ class GeneratorSpec:
     :param version: Version of what the generator produces: raised whenever a change makes it generate other data for
         the same arguments, so that cached datasets of an older version are not taken for the new ones.
     :param env_kwargs: ``gym.make`` arguments that give the env the observations the generator records (AntMaze: no
-        contact forces, 27 dims); an agent trained on the data must see its env made with them
+        contact forces, 27 dims); an agent trained on the data must see its env made with them.
     """
 
     name: str
