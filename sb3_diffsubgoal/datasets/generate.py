@@ -84,6 +84,11 @@ def supported_env_ids() -> list[str]:
     return sorted({env_id for spec in _GENERATORS for env_id in spec.env_ids})
 
 
+def _matching_generator(env_id: str) -> GeneratorSpec | None:
+    """The generator registered for an env id (the latest registration that matches), or None."""
+    return next((spec for spec in _GENERATORS if spec.matches(env_id)), None)
+
+
 def find_generator(env_id: str) -> GeneratorSpec:
     """
     Look up the generator for an env id.
@@ -91,9 +96,9 @@ def find_generator(env_id: str) -> GeneratorSpec:
     :param env_id: Env id.
     :return: The registered generator.
     """
-    for spec in _GENERATORS:
-        if spec.matches(env_id):
-            return spec
+    spec = _matching_generator(env_id)
+    if spec is not None:
+        return spec
     raise ValueError(f"no dataset generator for env id {env_id!r}; supported env ids: {', '.join(supported_env_ids())}")
 
 
@@ -105,7 +110,7 @@ def dataset_env_kwargs(env_id: str) -> dict[str, Any]:
     :return: The arguments, e.g. ``{"include_cfrc_ext_in_observation": False}`` for AntMaze (empty for most envs, and
         for envs without a generator: there are no generated data to match).
     """
-    spec = next((spec for spec in _GENERATORS if spec.matches(env_id)), None)
+    spec = _matching_generator(env_id)
     return dict(spec.env_kwargs) if spec is not None else {}
 
 
