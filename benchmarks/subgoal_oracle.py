@@ -117,7 +117,9 @@ def main() -> None:
     parser.add_argument("--env", required=True, help="a PointMaze or AntMaze env id")
     parser.add_argument("--seed", type=int, default=0, help="the cell's seed: episodes are reset from 10_000 + seed")
     parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--cells-ahead", type=int, nargs="+", default=[1, 2, 3], help="the oracles' lookahead (>= 1)")
+    parser.add_argument(
+        "--cells-ahead", type=int, nargs="*", default=[1, 2, 3], help="the oracles' lookahead (>= 1), none for no oracle"
+    )
     parser.add_argument("--goal-cell", type=int, nargs=2, default=None, metavar=("ROW", "COL"),
                         help="the cell's --goal-cell, if it was trained with one")  # fmt: skip
     parser.add_argument("--value-pairs", type=int, default=4000)
@@ -125,7 +127,7 @@ def main() -> None:
     parser.add_argument("--output", default=None, help="default: benchmarks/results/subgoal_oracle_<env>_seed<seed>.json")
     add_provenance_argument(parser)
     args = parser.parse_args()
-    if min(args.cells_ahead) < 1:
+    if any(n < 1 for n in args.cells_ahead):
         parser.error(f"--cells-ahead must be >= 1 (0 would propose the agent's own position), got {args.cells_ahead}")
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
