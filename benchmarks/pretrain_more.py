@@ -26,7 +26,7 @@ from subgoal_validity import sha256
 
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import dataset_env_kwargs, load_dataset
+from sb3_diffsubgoal.datasets import load_dataset
 
 
 def main() -> None:
@@ -45,7 +45,7 @@ def main() -> None:
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    env = make_goal_env(args.env, continuing_task=False, **dataset_env_kwargs(args.env))
+    env = make_goal_env(args.env, continuing_task=False)
     model = DiffSubgoal.load(args.model, env=env, device="cpu")
     if model.subgoal_pretrain_steps is not None:
         raise ValueError(

@@ -26,7 +26,7 @@ from train import goal_cell_kwargs
 
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import dataset_env_kwargs, load_dataset
+from sb3_diffsubgoal.datasets import load_dataset
 from sb3_diffsubgoal.datasets.generators.maze_planner import MazePlanner
 from sb3_diffsubgoal.diffsubgoal.subgoal_tracking import advance_subgoals, as_goal_batch, with_subgoals
 
@@ -131,7 +131,7 @@ def main() -> None:
         parser.error(f"--cells-ahead must be >= 1 (0 would propose the agent's own position), got {args.cells_ahead}")
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
-    env = make_goal_env(args.env, continuing_task=False, **dataset_env_kwargs(args.env), **goal_cell_kwargs(args))
+    env = make_goal_env(args.env, continuing_task=False, **goal_cell_kwargs(args))
     model = DiffSubgoal.load(args.model, device="cpu")
     planner = MazePlanner(env.unwrapped.maze)
     high_levels: dict[str, Propose] = {

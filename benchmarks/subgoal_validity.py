@@ -21,7 +21,7 @@ from provenance import add_provenance_argument, provenance, write_json
 
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import dataset_env_kwargs, load_dataset
+from sb3_diffsubgoal.datasets import load_dataset
 
 
 def sha256(path: str) -> str:
@@ -44,7 +44,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
-    env = make_goal_env(args.env, continuing_task=False, **dataset_env_kwargs(args.env))
+    env = make_goal_env(args.env, continuing_task=False)
     model = DiffSubgoal.load(args.model)
     dataset = load_dataset(args.dataset, env=env)
     rng = np.random.default_rng(args.seed)

@@ -26,7 +26,7 @@ from stable_baselines3 import SAC, HerReplayBuffer
 
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import dataset_env_kwargs, generate_dataset
+from sb3_diffsubgoal.datasets import generate_dataset
 
 
 class Timers:
@@ -132,14 +132,14 @@ def main() -> None:
     models = {
         "sac_her": SAC(
             "MultiInputPolicy",
-            make_goal_env(args.env, continuing_task=False, **dataset_env_kwargs(args.env)),
+            make_goal_env(args.env, continuing_task=False),
             replay_buffer_class=HerReplayBuffer,
             replay_buffer_kwargs=dict(n_sampled_goal=4, goal_selection_strategy="future"),
             **common,
         ),
         "diffsubgoal": DiffSubgoal(
             "MultiInputPolicy",
-            make_goal_env(args.env, continuing_task=False, **dataset_env_kwargs(args.env)),
+            make_goal_env(args.env, continuing_task=False),
             offline_dataset=generate_dataset(args.env, n_steps=20_000, seed=0, progress_bar=False),
             pretrain_steps=200,
             pretrain_batch_size=args.batch_size,

@@ -56,7 +56,6 @@ from sb3_diffsubgoal.datasets import (
     ObservationDataset,
     cached_dataset_path,
     corrupt,
-    dataset_env_kwargs,
     generate_dataset,
     load_dataset,
 )
@@ -430,8 +429,8 @@ def main() -> None:
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)  # before the run: the code that runs
     os.makedirs(args.out_dir, exist_ok=True)
 
-    # every algorithm sees the env as the data generator does (AntMaze: 27-D observations, no contact forces)
-    env_kwargs = {**dataset_env_kwargs(args.env), **goal_cell_kwargs(args)}
+    # every algorithm sees the env as the data generator does (make_goal_env; AntMaze: 27-D observations)
+    env_kwargs = goal_cell_kwargs(args)
     env = make_goal_env(args.env, ends_at_goal=True, **env_kwargs)
     eval_env = Monitor(make_goal_env(args.env, ends_at_goal=True, **env_kwargs))
     run_name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}"

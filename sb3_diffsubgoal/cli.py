@@ -45,7 +45,7 @@ def quickstart(args: argparse.Namespace) -> float:
     from sb3_diffsubgoal import DiffSubgoal
     from sb3_diffsubgoal.common.evaluation import evaluate_success, rollout_with_subgoals
     from sb3_diffsubgoal.common.wrappers import make_goal_env
-    from sb3_diffsubgoal.datasets import dataset_env_kwargs, generate_dataset
+    from sb3_diffsubgoal.datasets import generate_dataset
 
     os.makedirs(args.out_dir, exist_ok=True)
     start = time.perf_counter()
@@ -54,8 +54,7 @@ def quickstart(args: argparse.Namespace) -> float:
     dataset = generate_dataset(args.env, n_steps=args.dataset_steps, seed=args.seed, progress_bar=True)
     dataset.save(dataset_path)
 
-    env_kwargs = dataset_env_kwargs(args.env)  # the env as its generator records it (AntMaze: 27-D observations)
-    env = make_goal_env(args.env, ends_at_goal=True, **env_kwargs)
+    env = make_goal_env(args.env, ends_at_goal=True)  # as its generator records it (AntMaze: 27-D observations)
     widths = [args.net_width, args.net_width]
     model = DiffSubgoal(
         "MultiInputPolicy",
@@ -79,7 +78,7 @@ def quickstart(args: argparse.Namespace) -> float:
     model.save(model_path)
 
     print(f"[3/4] Evaluating on {args.eval_episodes} episodes")
-    eval_env = Monitor(make_goal_env(args.env, ends_at_goal=True, **env_kwargs))
+    eval_env = Monitor(make_goal_env(args.env, ends_at_goal=True))
     eval_env.reset(seed=args.seed + 10_000)
     success_rate = evaluate_success(model, eval_env, args.eval_episodes)
 
@@ -187,10 +186,9 @@ def _load_model_and_env(args: argparse.Namespace):
     _set_threads()
     from sb3_diffsubgoal import DiffSubgoal
     from sb3_diffsubgoal.common.wrappers import make_goal_env
-    from sb3_diffsubgoal.datasets import dataset_env_kwargs
 
     model = DiffSubgoal.load(args.model, device="cpu")
-    return model, make_goal_env(args.env, ends_at_goal=True, **dataset_env_kwargs(args.env))
+    return model, make_goal_env(args.env, ends_at_goal=True)
 
 
 def _draw_subgoals(env_id: str, episode: SubgoalRollout, path: str, title: str) -> str:

@@ -6,7 +6,7 @@ from helpers import MICRO, tiny_sac
 from stable_baselines3 import SAC
 
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import DatasetError, dataset_env_kwargs, generate_dataset
+from sb3_diffsubgoal.datasets import DatasetError, generate_dataset
 from sb3_diffsubgoal.datasets.generators.ant_controller import (
     WEIGHTS_FILE,
     AntWaypointController,
@@ -106,10 +106,11 @@ def test_antmaze_generator_matches_the_env_and_ends_episodes_at_flips(untrained_
     _, path = untrained_controller
     dataset = generate_dataset("AntMaze_UMaze-v5", n_steps=600, seed=1, progress_bar=False, controller_path=str(path))
     assert (dataset.observation_dim, dataset.goal_dim, dataset.n_transitions) == (27, 2, 600)
-    # the env as the generator records it (what benchmarks/train.py makes for every algorithm), not AntMaze's default
-    dataset.check_compatible(make_goal_env("AntMaze_UMaze-v5", **dataset_env_kwargs("AntMaze_UMaze-v5")).observation_space)
-    with pytest.raises(DatasetError, match="dim 27 in the dataset but the env 'observation' space has shape"):
-        dataset.check_compatible(make_goal_env("AntMaze_UMaze-v5").observation_space)
+    # make_goal_env makes the env as the generator records it (dataset_env_kwargs), not with AntMaze's default
+    dataset.check_compatible(make_goal_env("AntMaze_UMaze-v5").observation_space)
+    with_contact_forces = make_goal_env("AntMaze_UMaze-v5", include_cfrc_ext_in_observation=True)  # the caller's wins
+    with pytest.raises(DatasetError, match=r"dim 27 in the dataset but the env 'observation' space has shape \(105,\)"):
+        dataset.check_compatible(with_contact_forces.observation_space)
     flipped_episodes = 0
     for episode in dataset.iter_episodes():
         flipped = is_flipped(episode["observation"])
@@ -137,7 +138,7 @@ def test_high_level_sees_the_ant_position(untrained_controller):
 
     _, path = untrained_controller
     dataset = generate_dataset("AntMaze_UMaze-v5", n_steps=300, seed=2, progress_bar=False, controller_path=str(path))
-    env = make_goal_env("AntMaze_UMaze-v5", include_cfrc_ext_in_observation=False, max_episode_steps=50)
+    env = make_goal_env("AntMaze_UMaze-v5", max_episode_steps=50)
     model = DiffSubgoal("MultiInputPolicy", env, offline_dataset=dataset, **MICRO)
     model.learn(0)
     obs, _ = env.reset(seed=0)

@@ -34,7 +34,8 @@ def test_ultra_envs_are_registered_goal_envs():
     assert observation["observation"].shape == (4,) and env.spec.max_episode_steps == 1000
     ant = make_goal_env("AntMaze_Ultra-v5", continuing_task=False)
     assert ant.spec.max_episode_steps == 2000
-    assert ant.observation_space["achieved_goal"].shape == (2,)
+    # the generated data's 27-D observations (no contact forces), not gymnasium-robotics' 105-D default
+    assert ant.observation_space["achieved_goal"].shape == (2,) and ant.observation_space["observation"].shape == (27,)
     ant.close()
 
 

@@ -11,6 +11,7 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, is_vecenv_wrapped
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
+from sb3_diffsubgoal.datasets import dataset_env_kwargs
 from sb3_diffsubgoal.envs import register_robotics_envs
 
 SUCCESS_KEYS = ("success", "goal_achieved")
@@ -102,15 +103,19 @@ CONTINUING_GOAL_ENV_PREFIXES = ("PointMaze", "AntMaze")
 def make_goal_env(env_id: str, ends_at_goal: bool = False, **kwargs: Any) -> gym.Env:
     """
     ``gym.make`` for goal envs with gymnasium-robotics registered and success reported as ``is_success``
-    (use it for EvalCallback's eval env).
+    (use it for EvalCallback's eval env). The env has the observations of the package's generated data for it
+    (``sb3_diffsubgoal.datasets.dataset_env_kwargs``): AntMaze without its 78 contact forces, 27-D as in D4RL's and
+    Minari's AntMaze datasets, not gymnasium-robotics' 105-D default; pass ``include_cfrc_ext_in_observation=True``
+    for those.
 
     :param env_id: Registered env id, e.g. ``"PointMaze_UMaze-v3"``
     :param ends_at_goal: End the episode when the goal is reached: ``continuing_task=False`` for PointMaze and
         AntMaze (which go on by default), nothing for the other envs, whose episodes run to their time limit
-    :param kwargs: Passed to ``gym.make`` (e.g. ``continuing_task=False``)
+    :param kwargs: Passed to ``gym.make`` (e.g. ``continuing_task=False``), over the generated data's arguments
     :return: The wrapped env
     """
     register_robotics_envs()
+    kwargs = {**dataset_env_kwargs(env_id), **kwargs}
     if ends_at_goal and env_id.startswith(CONTINUING_GOAL_ENV_PREFIXES):
         kwargs.setdefault("continuing_task", False)
     return SuccessInfoWrapper(gym.make(env_id, **kwargs))

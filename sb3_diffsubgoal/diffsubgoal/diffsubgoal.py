@@ -229,9 +229,9 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         if isinstance(env, str) and env.startswith(CONTINUING_GOAL_ENV_PREFIXES):
             warnings.warn(
                 f"env={env!r} is made by gym.make with its defaults, so continuing_task=True: episodes do not end at the "
-                f"goal. Pass make_goal_env({env!r}, ends_at_goal=True, **dataset_env_kwargs({env!r}))"
-                " (sb3_diffsubgoal.common.wrappers, sb3_diffsubgoal.datasets) to end them there, as the paper and the "
-                "benchmarks do, with the observations of the env's generated data (AntMaze: 27-D, not the 105-D default)."
+                f"goal. Pass make_goal_env({env!r}, ends_at_goal=True) (sb3_diffsubgoal.common.wrappers) to end them "
+                "there, as the paper and the benchmarks do, with the observations of the env's generated data (AntMaze: "
+                "27-D, not the 105-D default)."
             )
         super().__init__(
             policy,
