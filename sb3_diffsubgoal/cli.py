@@ -11,6 +11,8 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from gymnasium import spaces as gym_spaces
+
     from sb3_diffsubgoal.common.evaluation import SubgoalRollout
 
 QUICKSTART_DEFAULTS = {
@@ -182,13 +184,28 @@ def plot_curves(args: argparse.Namespace) -> None:
     print(f"learning curves: {plot_learning_curves(grouped, args.output, title=args.title)}")
 
 
+def _observation_shapes(space: gym_spaces.Space) -> dict[str, tuple[int, ...] | None]:
+    """The shape of each key of a Dict observation space (key ``""`` for any other space)."""
+    from gymnasium import spaces
+
+    items = space.spaces.items() if isinstance(space, spaces.Dict) else [("", space)]
+    return {key: subspace.shape for key, subspace in items}
+
+
 def _load_model_and_env(args: argparse.Namespace):
     _set_threads()
     from sb3_diffsubgoal import DiffSubgoal
     from sb3_diffsubgoal.common.wrappers import make_goal_env
 
     model = DiffSubgoal.load(args.model, device="cpu")
-    return model, make_goal_env(args.env, ends_at_goal=True)
+    env = make_goal_env(args.env, ends_at_goal=True)
+    model_shapes, env_shapes = _observation_shapes(model.observation_space), _observation_shapes(env.observation_space)
+    if model_shapes != env_shapes:
+        raise ValueError(
+            f"{args.model} was trained on observations shaped {model_shapes}, but --env {args.env} (made by "
+            f"make_goal_env) gives {env_shapes}: pass the env the model was trained on"
+        )
+    return model, env
 
 
 def _draw_subgoals(env_id: str, episode: SubgoalRollout, path: str, title: str) -> str:

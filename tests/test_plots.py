@@ -96,6 +96,12 @@ def test_plot_subgoals_and_values_of_a_saved_model(tmp_path, model, capsys):
         main(["plot", "values", str(model_path), "--env", ENV_ID, "--goal", "0.5", "-o", str(tmp_path / "v.png")])
     assert error.value.code == 1
     assert "--goal has 1 coordinates; PointMaze_UMaze-v3's goals have 2" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as error:  # a model of another env: refused before any rollout
+        main(["plot", "subgoals", str(model_path), "--env", "FetchReach-v4", "-o", str(tmp_path / "fetch.png")])
+    assert error.value.code == 1 and not (tmp_path / "fetch.png").exists()
+    message = capsys.readouterr().err
+    assert f"{model_path} was trained on observations shaped" in message and "'observation': (4,)" in message
+    assert "--env FetchReach-v4 (made by make_goal_env) gives" in message and "'observation': (10,)" in message
 
 
 @pytest.mark.slow
