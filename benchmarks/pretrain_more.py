@@ -5,11 +5,19 @@ its dataset, ``--rounds`` times ``--steps`` gradient steps, and a copy of the mo
 checks that need no online training: ``subgoal_validity.py`` (are the subgoals in free cells?) and
 ``subgoal_oracle.py`` (the frozen low level's success with them, and V's ranking of maze distances). A log of each
 round (updates, seconds, the last pretraining metrics) and the provenance go to ``<out-dir>/pretrain_more.json``,
-the ``pretrain/`` metrics to ``<out-dir>/progress.csv``.
+each round's ``pretrain/`` metrics to ``<out-dir>/logs_pretrain<total updates>/progress.csv`` (its
+``pretrain/steps`` count from 1 in every round).
 
     python benchmarks/pretrain_more.py --model <checkpoints>/PointMaze_Ultra-v3_diffsubgoal_seed0/model.zip \
         --dataset <results>/datasets/PointMaze_Ultra-v3_300000_seed1000.npz --env PointMaze_Ultra-v3 \
         --steps 20000 --rounds 3 --out-dir <results>/pretrain_more_seed0
+    python benchmarks/subgoal_oracle.py --model <results>/pretrain_more_seed0/model_pretrain60000.zip --cells-ahead \
+        --dataset ... --env PointMaze_Ultra-v3 --seed 0 --output <results>/pretrain_more_seed0/subgoal_oracle_60000.json
+
+(give each check its own ``--output``: their default file is per env and seed). The dataset must be the one the model
+was pretrained on: a ``train.py --corrupt`` cell's corrupted data are not on disk, so such cells are not supported;
+nor are models that train V and the subgoal policy online (``online_subgoal_training``), whose normalizers were fitted
+on their online data too.
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, required=True, help="pretraining updates per round (V and subgoal policy)")
     parser.add_argument("--rounds", type=int, default=1)
     parser.add_argument("--out-dir", required=True)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the pretraining batches")
     add_provenance_argument(parser)
     args = parser.parse_args()
     if args.steps < 1 or args.rounds < 1:
@@ -47,18 +56,21 @@ def main() -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     env = make_goal_env(args.env, continuing_task=False)
     model = DiffSubgoal.load(args.model, env=env, device="cpu")
+    if model.online_subgoal_training:
+        raise ValueError(f"{args.model}: online_subgoal_training=True; its V and subgoal policy also trained on online data")
     if model.subgoal_pretrain_steps is not None:
         raise ValueError(
             f"{args.model}: subgoal_pretrain_steps={model.subgoal_pretrain_steps}; V and subgoal policy must share one count"
         )
     # only the offline data: the checkpoint's replay buffer (with the online episodes) is not loaded
     model.replay_buffer.add_trajectories(load_dataset(args.dataset, env=env))
-    model.set_logger(configure(str(out_dir), ["csv"]))  # pretrain/ metrics per 1000 updates: <out-dir>/progress.csv
+    model.set_random_seed(args.seed)
     updates = int(model.pretrain_steps)
     log = {"model": args.model, "model_sha256": sha256(args.model), "dataset_sha256": sha256(args.dataset)}
     log.update({"initial_pretrain_steps": updates, "rounds": [], "args": vars(args), "provenance": run_provenance})
     for _ in range(args.rounds):
         start = time.perf_counter()
+        model.set_logger(configure(str(out_dir / f"logs_pretrain{updates + args.steps}"), ["csv"]))
         model.pretrain_steps = args.steps  # the steps of this call of pretrain()
         metrics = model.pretrain()
         updates += args.steps

@@ -584,9 +584,9 @@ def table_subgoal_validity(results: list[dict]) -> str:
 def table_subgoal_oracle(results: list[dict]) -> str:
     """
     One row per (env, seed): the low level's success under each high level (with, in brackets, the steps per cell of
-    its successful episodes), and how V ranks maze distances.
+    its successful episodes; "n/a" where a run did not try that high level), and how V ranks maze distances.
     """
-    high_levels = list(results[0]["success"])
+    high_levels = list(dict.fromkeys(name for result in results for name in result["success"]))
     near = next(key for key in results[0]["value_ranking"] if key.startswith("spearman_pairs_within"))
     near_label = near.removeprefix("spearman_pairs_").replace("_", " ")
     lines = [
@@ -602,7 +602,10 @@ def table_subgoal_oracle(results: list[dict]) -> str:
         plateau = np.mean([by_distance[key] for key in sorted(by_distance, key=int)[-5:]])
         steps = result.get("steps_per_cell", {})
         success = " | ".join(
-            f"{result['success'][name]:.2f}" + (f" ({steps[name]:.0f})" if name in steps else "") for name in high_levels
+            f"{result['success'][name]:.2f}" + (f" ({steps[name]:.0f})" if name in steps else "")
+            if name in result["success"]
+            else "n/a"
+            for name in high_levels
         )
         lines.append(
             f"| {result['env']} | {result['seed']} | {result.get('pretrain_steps', 'not recorded')} |"

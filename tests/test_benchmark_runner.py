@@ -19,7 +19,7 @@ import numpy as np
 import optuna
 import pytest
 import torch as th
-from helpers import REPO, import_benchmark_script
+from helpers import MICRO, REPO, import_benchmark_script
 
 from sb3_diffsubgoal import DiffSubgoal
 
@@ -335,3 +335,36 @@ def test_every_planned_cell_parses_and_names_real_constructor_arguments(tmp_path
             if planned.algo == "diffsubgoal":
                 unknown = set(json.loads(planned.algo_kwargs)) - parameters
                 assert not unknown, f"grid {name}, cell {cell}: not DiffSubgoal arguments: {unknown}"
+
+
+def test_pretrain_more_trains_the_high_level_further_and_keeps_the_low_level(tmp_path: Path, monkeypatch) -> None:
+    """``pretrain_more.py``: V and the subgoal policy take more offline steps per round; the low level is untouched."""
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets import generate_dataset
+
+    pretrain_more = import_benchmark_script("pretrain_more")
+    generate_dataset("PointMaze_UMaze-v3", n_steps=2000, seed=0, progress_bar=False).save(tmp_path / "data.npz")
+    env = make_goal_env("PointMaze_UMaze-v3", continuing_task=False)
+    model = DiffSubgoal("MultiInputPolicy", env, offline_dataset=str(tmp_path / "data.npz"), **MICRO).learn(60)
+    model.save(tmp_path / "model.zip")
+    out = tmp_path / "more"
+    arguments = f"--model {tmp_path / 'model.zip'} --dataset {tmp_path / 'data.npz'} --env PointMaze_UMaze-v3"
+    monkeypatch.setattr(
+        sys, "argv", ["pretrain_more.py", *arguments.split(), *"--steps 7 --rounds 2".split(), "--out-dir", str(out)]
+    )
+    pretrain_more.main()
+    first, second = (DiffSubgoal.load(out / f"model_pretrain{total}.zip", device="cpu") for total in (27, 34))
+    assert (first.pretrain_steps, second.pretrain_steps) == (27, 34)
+    assert first.num_timesteps == second.num_timesteps == model.num_timesteps
+
+    def parameters(module: th.nn.Module) -> th.Tensor:
+        return th.cat([parameter.detach().flatten() for parameter in module.parameters()])
+
+    for trained in (first, second):  # the low level as the online run left it
+        assert th.equal(parameters(trained.policy), parameters(model.policy))
+    for before, after in ((model, first), (first, second)):  # V and the subgoal policy trained on in every round
+        assert not th.equal(parameters(before.value_net), parameters(after.value_net))
+        assert not th.equal(parameters(before.subgoal_policy), parameters(after.subgoal_policy))
+    log = json.loads((out / "pretrain_more.json").read_text())
+    assert [entry["pretrain_steps"] for entry in log["rounds"]] == [27, 34] and log["initial_pretrain_steps"] == 20
+    assert (out / "logs_pretrain34" / "progress.csv").exists() and "provenance" in log

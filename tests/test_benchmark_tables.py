@@ -280,3 +280,16 @@ def test_figures_are_drawn_for_every_study(tmp_path):
         "PointMaze_Medium-v3"])  # fmt: skip
     assert {name: list(labelled) for name, labelled in groups.items()} == {
         "switches": ["k25", "no_guidance"], "data": ["k25", "mini"]}  # fmt: skip
+
+
+def test_the_oracle_table_spans_runs_with_and_without_oracles():
+    """A run that tried fewer high levels (``subgoal_oracle.py --cells-ahead`` with none) gets n/a in the others."""
+    ranking = {"spearman_all_pairs": 0.5, "spearman_pairs_within_5_cells": 0.4, "mean_value_by_cell_distance": {"0": -1.0}}
+    common = {"env": "PointMaze_Ultra-v3", "seed": 0, "model_steps": 50_000, "episodes": 50, "value_ranking": ranking}
+    with_oracle = {**common, "pretrain_steps": 40_000, "success": {"learned": 0.28, "env_goal": 0.26, "oracle_1_cells": 1.0}}
+    learned_only = {**common, "pretrain_steps": 60_000, "success": {"learned": 0.4, "env_goal": 0.26}}
+    for results in ([with_oracle, learned_only], [learned_only, with_oracle]):
+        header, _, *rows = report.table_subgoal_oracle(results).splitlines()
+        assert "| learned | env_goal | oracle_1_cells |" in header
+        (row_60k,) = [row for row in rows if "| 60000 |" in row]
+        assert "| 0.40 | 0.26 | n/a |" in row_60k

@@ -100,6 +100,8 @@ def test_dataset_env_kwargs_per_generator():
     assert dataset_env_kwargs("AntMaze_Medium-v5") == {"include_cfrc_ext_in_observation": False}
     assert dataset_env_kwargs(UMAZE) == {} and dataset_env_kwargs("FetchReach-v4") == {}
     assert dataset_env_kwargs("CartPole-v1") == {}  # no generator, no generated data to match
+    assert dataset_env_kwargs("AntMaze_Open-v5") == {"include_cfrc_ext_in_observation": False}  # the generator's version
+    assert dataset_env_kwargs("AntMaze_UMaze-v4") == {}  # 27-D already, and gym.make would refuse the argument
     dataset_env_kwargs("AntMaze_Medium-v5")["include_cfrc_ext_in_observation"] = True  # a copy: the registry keeps its own
     assert dataset_env_kwargs("AntMaze_Medium-v5") == {"include_cfrc_ext_in_observation": False}
 

@@ -34,9 +34,21 @@ def test_ultra_envs_are_registered_goal_envs():
     assert observation["observation"].shape == (4,) and env.spec.max_episode_steps == 1000
     ant = make_goal_env("AntMaze_Ultra-v5", continuing_task=False)
     assert ant.spec.max_episode_steps == 2000
-    # the generated data's 27-D observations (no contact forces), not gymnasium-robotics' 105-D default
-    assert ant.observation_space["achieved_goal"].shape == (2,) and ant.observation_space["observation"].shape == (27,)
+    assert ant.observation_space["achieved_goal"].shape == (2,)
     ant.close()
+
+
+def test_make_goal_env_gives_antmaze_the_observations_of_its_data():
+    """AntMaze-v5 as the generator records it (27-D, no contact forces); the caller's kwargs win; v4 as it is."""
+
+    def observation_shape(env_id: str, **kwargs) -> tuple[int, ...]:
+        env = make_goal_env(env_id, **kwargs)
+        env.close()
+        return env.observation_space["observation"].shape
+
+    assert observation_shape("AntMaze_Ultra-v5") == (27,)
+    assert observation_shape("AntMaze_Ultra-v5", include_cfrc_ext_in_observation=True) == (105,)
+    assert observation_shape("AntMaze_UMaze-v4") == (27,)  # its own default; gym.make would refuse the argument
 
 
 def test_pointmaze_generator_covers_the_ultra_maze():

@@ -31,7 +31,9 @@ class GeneratorSpec:
     :param version: Version of what the generator produces: raised whenever a change makes it generate other data for
         the same arguments, so that cached datasets of an older version are not taken for the new ones.
     :param env_kwargs: ``gym.make`` arguments that give the env the observations the generator records (AntMaze: no
-        contact forces, 27 dims); an agent trained on the data must see its env made with them.
+        contact forces, 27 dims); an agent trained on the data must see its env made with them. They apply to the env
+        versions of ``env_ids`` (AntMaze-v5): another version may not take them (AntMaze-v4 has no contact forces to
+        leave out, and no such argument).
     """
 
     name: str
@@ -49,6 +51,16 @@ class GeneratorSpec:
         :return: True when ``env_id`` is listed or starts with the prefix.
         """
         return env_id in self.env_ids or env_id.startswith(self.prefix)
+
+    def env_kwargs_for(self, env_id: str) -> dict[str, Any]:
+        """
+        The ``env_kwargs`` for an env id it handles: a copy of them for the versions of ``env_ids``, none for others.
+
+        :param env_id: Env id, e.g. ``"AntMaze_Open-v5"``.
+        :return: The ``gym.make`` arguments.
+        """
+        versions = {known.rpartition("-")[2] for known in self.env_ids}
+        return dict(self.env_kwargs) if env_id.rpartition("-")[2] in versions else {}
 
 
 _GENERATORS: list[GeneratorSpec] = []
@@ -107,11 +119,11 @@ def dataset_env_kwargs(env_id: str) -> dict[str, Any]:
     The ``gym.make`` arguments that give an env the observation layout of its generator's data.
 
     :param env_id: Env id.
-    :return: The arguments, e.g. ``{"include_cfrc_ext_in_observation": False}`` for AntMaze (empty for most envs, and
-        for envs without a generator: there are no generated data to match).
+    :return: The arguments, e.g. ``{"include_cfrc_ext_in_observation": False}`` for AntMaze-v5 (empty for most envs,
+        for other versions than the generator's, and for envs without a generator: there are no generated data to match).
     """
     spec = _matching_generator(env_id)
-    return dict(spec.env_kwargs) if spec is not None else {}
+    return spec.env_kwargs_for(env_id) if spec is not None else {}
 
 
 def generate_dataset(
