@@ -565,18 +565,28 @@ def table_quickstart(result: dict) -> str:
 def table_subgoal_validity(results: list[dict]) -> str:
     """
     :param results: Result files of ``benchmarks/subgoal_validity.py``.
-    :return: One row per checked model, named by its file and the folder it is in.
+    :return: One row per checked model, named by its file and the folder it is in; where the subgoals lead (BFS
+        cells to the goal, against the state's) for the files that measured it.
     """
+
+    def leads(shares: dict | None) -> str:
+        if shares is None:
+            return "not measured"
+        return " / ".join(f"{shares[f'subgoals_{kind}']:.0%}" for kind in ("nearer", "as_near", "farther", "in_walls"))
+
     lines = [
         "| model | env | (state, goal) pairs | subgoals in free cells | median distance state to subgoal |"
-        " median distance state to goal |",
-        "|---|---|---|---|---|---|",
+        " median distance state to goal | subgoal's cell nearer / as near / farther / wall | the same for the data's"
+        " state k steps on |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for result in results:
         model = "/".join(Path(result["args"]["model"]).parts[-2:])
+        measured = "subgoals_nearer" in result
         lines.append(
             f"| `{model}` | {result['env']} | {result['n']} | {result['subgoals_in_free_cells']:.1%} |"
             f" {result['median_distance_state_to_subgoal']:.2f} | {result['median_distance_state_to_goal']:.2f} |"
+            f" {leads(result if measured else None)} | {leads(result.get('data_k_steps_ahead'))} |"
         )
     return "\n".join(lines)
 

@@ -1,6 +1,10 @@
 """
 Check that a trained DiffSubgoal model proposes reachable subgoals in a maze: the fraction of subgoals that fall in
-free cells (not walls), and how far ahead of the state they are, over states of a dataset and random env goals.
+free cells (not walls), how far ahead of the state they are, and whether they lead towards the goal (the maze's BFS
+distance in cells from the subgoal's cell to the goal's against the state's), over states of a dataset and random env
+goals. The same shares for the dataset's own state k steps later (k = the model's ``subgoal_steps``, the episode's last
+state if it ends sooner) tell how much the learned weighting steers the subgoals towards the goal beyond what the data
+do: a high level that ignores its goal proposes about those shares.
 The numbers, the SHA-256 of the model and dataset files and the provenance go to ``--output`` (default
 ``benchmarks/results/subgoal_validity_<env>.json``).
 
@@ -22,6 +26,7 @@ from provenance import add_provenance_argument, provenance, write_json
 from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import load_dataset
+from sb3_diffsubgoal.datasets.generators.maze_planner import MazePlanner
 
 
 def sha256(path: str) -> str:
@@ -30,6 +35,38 @@ def sha256(path: str) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def subgoal_progress(planner: MazePlanner, states: np.ndarray, goals: np.ndarray, subgoals: np.ndarray) -> dict:
+    """
+    Where the subgoals lead, over the pairs whose state is at least one cell from its goal's cell: the share whose
+    subgoal lies in a wall, and the shares in a free cell nearer the goal (fewer BFS cells), as near, or farther than
+    the state's (the four add up to 1); with the mean number of cells gained over the subgoals in free cells.
+    """
+    outcomes, gained = [], []
+    for state, goal, subgoal in zip(states, goals, subgoals, strict=True):
+        distance = planner.distance_field(planner.cell_of(*goal))
+        start, end = distance[planner.cell_of(*state)], distance[planner.cell_of(*subgoal)]
+        if not np.isfinite(start) or start < 1:
+            continue
+        if not np.isfinite(end):
+            outcomes.append("in_walls")
+            continue
+        outcomes.append("nearer" if end < start else "as_near" if end == start else "farther")
+        gained.append(start - end)
+    n = max(len(outcomes), 1)
+    return {
+        "pairs_off_the_goal_cell": len(outcomes),
+        **{f"subgoals_{kind}": outcomes.count(kind) / n for kind in ("nearer", "as_near", "farther", "in_walls")},
+        "mean_cells_gained": float(np.mean(gained)) if gained else float("nan"),
+    }
+
+
+def rows_ahead(dataset, rows: np.ndarray, k: int) -> np.ndarray:
+    """The row ``k`` states after each of ``rows`` in its episode, or the episode's last row if it ends sooner."""
+    episode = np.searchsorted(dataset.episode_starts, rows, side="right") - 1
+    last = dataset.episode_starts[episode] + dataset.episode_lengths[episode] - 1
+    return np.minimum(rows + k, last)
 
 
 def main() -> None:
@@ -58,6 +95,8 @@ def main() -> None:
     subgoals = model.predict_subgoal(observation)
     maze = env.unwrapped.maze
     in_free_cell = [maze.maze_map[i][j] == 0 for i, j in (maze.cell_xy_to_rowcol(xy) for xy in subgoals)]
+    planner = MazePlanner(maze)
+    data_ahead = dataset.achieved_goal[rows_ahead(dataset, rows, model.subgoal_steps)]
     ahead = np.linalg.norm(subgoals - dataset.achieved_goal[rows], axis=1)
     to_goal = np.linalg.norm(goals - dataset.achieved_goal[rows], axis=1)
     result = {
@@ -66,6 +105,8 @@ def main() -> None:
         "subgoals_in_free_cells": float(np.mean(in_free_cell)),
         "median_distance_state_to_subgoal": float(np.median(ahead)),
         "median_distance_state_to_goal": float(np.median(to_goal)),
+        **subgoal_progress(planner, dataset.achieved_goal[rows], goals, subgoals),
+        "data_k_steps_ahead": subgoal_progress(planner, dataset.achieved_goal[rows], goals, data_ahead),
         "args": vars(args),
         "model_sha256": sha256(args.model),
         "dataset_sha256": sha256(args.dataset),

@@ -319,6 +319,31 @@ def test_the_oracle_high_level_walks_the_shortest_path() -> None:
         np.testing.assert_allclose(subgoal_oracle.oracle_subgoals(planner, cells_ahead)(observation, True)[0], goal, atol=1e-6)
 
 
+def test_subgoal_validity_says_where_the_subgoals_lead() -> None:
+    """``subgoal_validity``: a subgoal nearer the goal, as near, farther (maze BFS) or in a wall; the data's row k on."""
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets import ObservationDataset
+    from sb3_diffsubgoal.datasets.generators.maze_planner import MazePlanner
+
+    subgoal_validity = import_benchmark_script("subgoal_validity")
+    maze = make_goal_env("PointMaze_UMaze-v3").unwrapped.maze  # free: row 1 (cols 1-3), (2, 3), row 3 (cols 1-3)
+
+    def centre(row: int, col: int) -> np.ndarray:
+        return maze.cell_rowcol_to_xy(np.array([row, col]))
+
+    goal = centre(3, 1)  # the path from (1, 1): (1, 2), (1, 3), (2, 3), (3, 3), (3, 2), (3, 1)
+    states = np.array([centre(1, 2), centre(1, 2), centre(1, 2), centre(1, 2), centre(3, 1) + 0.1])
+    subgoals = np.array([centre(1, 3), centre(1, 2) + 0.2, centre(1, 1), centre(2, 2), centre(1, 1)])
+    shares = subgoal_validity.subgoal_progress(MazePlanner(maze), states, np.array([goal] * 5), subgoals)
+    assert shares["pairs_off_the_goal_cell"] == 4  # the last state is in the goal's cell: not counted
+    assert [shares[f"subgoals_{kind}"] for kind in ("nearer", "as_near", "farther", "in_walls")] == [0.25] * 4
+    assert shares["mean_cells_gained"] == 0.0  # +1, 0, -1 over the three subgoals in free cells
+    dataset = ObservationDataset.from_episodes(
+        [{"observation": np.zeros((n, 4)), "achieved_goal": np.zeros((n, 2))} for n in (5, 3)]
+    )
+    np.testing.assert_array_equal(subgoal_validity.rows_ahead(dataset, np.array([0, 1, 4, 5, 6]), 2), [2, 3, 4, 7, 7])
+
+
 def test_every_planned_cell_parses_and_names_real_constructor_arguments(tmp_path: Path) -> None:
     """A typo in a grid (an unknown flag, bad JSON, a DiffSubgoal keyword that does not exist) fails here, not hours
     into a worker's queue."""
