@@ -14,7 +14,10 @@ each round's ``pretrain/`` metrics to ``<out-dir>/logs_pretrain<total updates>/p
     python benchmarks/subgoal_oracle.py --model <results>/pretrain_more_seed0/model_pretrain60000.zip --cells-ahead \
         --dataset ... --env PointMaze_Ultra-v3 --seed 0 --output <results>/pretrain_more_seed0/subgoal_oracle_60000.json
 
-(give each check its own ``--output``: their default file is per env and seed). The dataset must be the one the model
+(give each check its own ``--output``: their default file is per env and seed). ``--override`` continues with some of
+the model's saved settings changed, e.g. ``'{"awr_temperature": 10.0}'`` or ``'{"gamma": 0.995}'`` (V's discount and
+its goal sampling; the frozen low level is not trained, so its own use of gamma does not matter to the checks); the
+networks' sizes cannot change. The dataset must be the one the model
 was pretrained on: a ``train.py --corrupt`` cell's corrupted data are not on disk, so such cells are not supported;
 nor are models that train V and the subgoal policy online (``online_subgoal_training``), whose normalizers were fitted
 on their online data too.
@@ -23,6 +26,7 @@ on their online data too.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -46,6 +50,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=1)
     parser.add_argument("--out-dir", required=True)
     parser.add_argument("--seed", type=int, default=0, help="seed of the pretraining batches")
+    parser.add_argument("--override", default="{}", help="JSON: saved settings to change before training on")
     add_provenance_argument(parser)
     args = parser.parse_args()
     if args.steps < 1 or args.rounds < 1:
@@ -55,7 +60,11 @@ def main() -> None:
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     env = make_goal_env(args.env, continuing_task=False)
-    model = DiffSubgoal.load(args.model, env=env, device="cpu")
+    overrides = json.loads(args.override)
+    model = DiffSubgoal.load(args.model, env=env, device="cpu", custom_objects=overrides)
+    not_applied = {key: value for key, value in overrides.items() if getattr(model, key, object()) != value}
+    if not_applied:
+        raise ValueError(f"--override {not_applied}: not settings saved with {args.model}")
     if model.online_subgoal_training:
         raise ValueError(f"{args.model}: online_subgoal_training=True; its V and subgoal policy also trained on online data")
     if model.subgoal_pretrain_steps is not None:

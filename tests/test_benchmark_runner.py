@@ -393,3 +393,12 @@ def test_pretrain_more_trains_the_high_level_further_and_keeps_the_low_level(tmp
     log = json.loads((out / "pretrain_more.json").read_text())
     assert [entry["pretrain_steps"] for entry in log["rounds"]] == [27, 34] and log["initial_pretrain_steps"] == 20
     assert (out / "logs_pretrain34" / "progress.csv").exists() and "provenance" in log
+    # --override: saved settings changed for the continued training (here the AWR temperature); unknown keys refused
+    overridden = ["--steps", "3", "--out-dir", str(tmp_path / "hot"), "--override", '{"awr_temperature": 2.0}']
+    monkeypatch.setattr(sys, "argv", ["pretrain_more.py", *arguments.split(), *overridden])
+    pretrain_more.main()
+    hot = DiffSubgoal.load(tmp_path / "hot" / "model_pretrain23.zip", device="cpu")
+    assert hot.awr_temperature == hot._subgoal_trainer.awr_temperature == 2.0
+    monkeypatch.setattr(sys, "argv", ["pretrain_more.py", *arguments.split(), *overridden[:-1], '{"awr_temperatur": 2.0}'])
+    with pytest.raises(ValueError, match=r"awr_temperatur.*not settings saved with"):
+        pretrain_more.main()
