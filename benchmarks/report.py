@@ -600,11 +600,11 @@ def table_subgoal_oracle(results: list[dict]) -> str:
     near = next(key for key in results[0]["value_ranking"] if key.startswith("spearman_pairs_within"))
     near_label = near.removeprefix("spearman_pairs_").replace("_", " ")
     lines = [
-        "| env | seed | pretraining updates | online steps | episodes | "
+        "| model | env | seed | pretraining updates | online steps | episodes | "
         + " | ".join(high_levels)
         + " | V Spearman, all pairs |"
         f" V Spearman, {near_label} | V plateau (mean V, 5 farthest) | provenance |",
-        "|---|---|---|---|---|" + "---|" * len(high_levels) + "---|---|---|---|",
+        "|---|---|---|---|---|---|" + "---|" * len(high_levels) + "---|---|---|---|",
     ]
     for result in results:
         ranking = result["value_ranking"]
@@ -617,8 +617,9 @@ def table_subgoal_oracle(results: list[dict]) -> str:
             else "n/a"
             for name in high_levels
         )
+        model = "/".join(Path(result["args"]["model"]).parts[-2:])
         lines.append(
-            f"| {result['env']} | {result['seed']} | {result.get('pretrain_steps', 'not recorded')} |"
+            f"| `{model}` | {result['env']} | {result['seed']} | {result.get('pretrain_steps', 'not recorded')} |"
             f" {result['model_steps']:,} |"
             f" {result['episodes']} | {success} |"
             f" {ranking['spearman_all_pairs']:.2f} | {ranking[near]:.2f} | {plateau:.1f} |"
@@ -643,6 +644,8 @@ OTHER_TABLES = {
     "subgoal_validity_pretrain": ("pointmaze_large_pretrain/subgoal_validity_*.json", table_subgoal_validity),
     # the high level of the Ultra cells (k = 50 and k = 25)
     "subgoal_validity_ultra": ("pointmaze_ultra*/subgoal_validity_*.json", table_subgoal_validity),
+    # the seed-0 Ultra model's high level trained on offline, low level frozen (benchmarks/pretrain_more.py)
+    "subgoal_oracle_ultra_pretrain_more": ("pointmaze_ultra_pretrain_more*/subgoal_oracle_*.json", table_subgoal_oracle),
     # the high level of the k-ablation's trained cells (files named subgoal_validity_k<k, 3 digits>_seed<seed>.json)
     "subgoal_validity_k": ("ablations_medium/subgoal_validity_*.json", table_subgoal_validity),
 }

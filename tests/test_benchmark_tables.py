@@ -286,6 +286,7 @@ def test_the_oracle_table_spans_runs_with_and_without_oracles():
     """A run that tried fewer high levels (``subgoal_oracle.py --cells-ahead`` with none) gets n/a in the others."""
     ranking = {"spearman_all_pairs": 0.5, "spearman_pairs_within_5_cells": 0.4, "mean_value_by_cell_distance": {"0": -1.0}}
     common = {"env": "PointMaze_Ultra-v3", "seed": 0, "model_steps": 50_000, "episodes": 50, "value_ranking": ranking}
+    common["args"] = {"model": "/runs/checkpoints/PointMaze_Ultra-v3_diffsubgoal_seed0/model.zip"}
     with_oracle = {**common, "pretrain_steps": 40_000, "success": {"learned": 0.28, "env_goal": 0.26, "oracle_1_cells": 1.0}}
     learned_only = {**common, "pretrain_steps": 60_000, "success": {"learned": 0.4, "env_goal": 0.26}}
     for results in ([with_oracle, learned_only], [learned_only, with_oracle]):
