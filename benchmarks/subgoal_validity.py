@@ -37,28 +37,43 @@ def sha256(path: str) -> str:
     return digest.hexdigest()
 
 
+# BFS cells from the state's cell to the goal's: the pairs are also split by these ranges (first, last)
+CELL_RANGES = ((1, 3), (4, 7), (8, 15), (16, None))
+KINDS = ("nearer", "as_near", "farther", "in_walls")
+
+
 def subgoal_progress(planner: MazePlanner, states: np.ndarray, goals: np.ndarray, subgoals: np.ndarray) -> dict:
     """
     Where the subgoals lead, over the pairs whose state is at least one cell from its goal's cell: the share whose
     subgoal lies in a wall, and the shares in a free cell nearer the goal (fewer BFS cells), as near, or farther than
-    the state's (the four add up to 1); with the mean number of cells gained over the subgoals in free cells.
+    the state's (the four add up to 1); with the mean number of cells gained over the subgoals in free cells; and the
+    four shares again per range of the state's distance to the goal (``by_cells_to_goal``, keys ``"1-3"``, ..., ``"16+"``).
     """
-    outcomes, gained = [], []
+    outcomes, starts, gained = [], [], []
     for state, goal, subgoal in zip(states, goals, subgoals, strict=True):
         distance = planner.distance_field(planner.cell_of(*goal))
         start, end = distance[planner.cell_of(*state)], distance[planner.cell_of(*subgoal)]
         if not np.isfinite(start) or start < 1:
             continue
+        starts.append(start)
         if not np.isfinite(end):
             outcomes.append("in_walls")
             continue
         outcomes.append("nearer" if end < start else "as_near" if end == start else "farther")
         gained.append(start - end)
-    n = max(len(outcomes), 1)
+
+    def shares(kept: list[str]) -> dict[str, float]:
+        return {f"subgoals_{kind}": kept.count(kind) / max(len(kept), 1) for kind in KINDS}
+
+    by_range = {}
+    for first, last in CELL_RANGES:
+        kept = [kind for kind, start in zip(outcomes, starts, strict=True) if first <= start <= (last or np.inf)]
+        by_range[f"{first}-{last}" if last else f"{first}+"] = {"pairs": len(kept), **shares(kept)}
     return {
         "pairs_off_the_goal_cell": len(outcomes),
-        **{f"subgoals_{kind}": outcomes.count(kind) / n for kind in ("nearer", "as_near", "farther", "in_walls")},
+        **shares(outcomes),
         "mean_cells_gained": float(np.mean(gained)) if gained else float("nan"),
+        "by_cells_to_goal": by_range,
     }
 
 

@@ -338,6 +338,11 @@ def test_subgoal_validity_says_where_the_subgoals_lead() -> None:
     assert shares["pairs_off_the_goal_cell"] == 4  # the last state is in the goal's cell: not counted
     assert [shares[f"subgoals_{kind}"] for kind in ("nearer", "as_near", "farther", "in_walls")] == [0.25] * 4
     assert shares["mean_cells_gained"] == 0.0  # +1, 0, -1 over the three subgoals in free cells
+    assert shares["by_cells_to_goal"]["4-7"] == {
+        "pairs": 4,
+        **{key: shares[key] for key in shares if key.startswith("subgoals_")},
+    }
+    assert shares["by_cells_to_goal"]["1-3"]["pairs"] == 0  # every counted state is 5 cells from the goal
     dataset = ObservationDataset.from_episodes(
         [{"observation": np.zeros((n, 4)), "achieved_goal": np.zeros((n, 2))} for n in (5, 3)]
     )
