@@ -209,6 +209,15 @@ GRIDS = {
     "pointmaze_ultra_k25": Grid(
         envs=("PointMaze_Ultra-v3",), algos=("diffsubgoal",), seeds=(0, 1, 2), variants=subgoal_step_variants(25)
     ),
+    # With its low level frozen, the seed-0 Ultra cell's learned subgoals reach 0.28 / 0.42 / 0.50 of the goals after
+    # 40k / 80k / 100k offline updates (benchmarks/pretrain_more.py): the full test, 100k updates from the start, into
+    # its own results folder. About 80 min of pretraining per cell on this CPU
+    "pointmaze_ultra_pretrain": Grid(
+        envs=("PointMaze_Ultra-v3",),
+        algos=("diffsubgoal",),
+        seeds=(0, 1, 2),
+        variants=(("pre100k", "--pretrain-steps 100000"),),
+    ),
     # The rest of the paper's CPU envs (issue 10), DiffSubgoal and SAC+HER first: hours per cell, run across sessions
     "antmaze_umaze": Grid(envs=("AntMaze_UMaze-v5",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
     "antmaze_medium": Grid(envs=("AntMaze_Medium-v5",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
