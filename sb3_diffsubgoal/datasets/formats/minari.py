@@ -258,7 +258,7 @@ def _env_action_space(env: Any) -> spaces.Space:
         return env.action_space
     import gymnasium as gym
 
-    from sb3_diffsubgoal.common.wrappers import register_robotics_envs
+    from sb3_diffsubgoal.envs import register_robotics_envs
 
     register_robotics_envs()
     made = gym.make(env)
