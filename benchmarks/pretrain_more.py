@@ -17,10 +17,9 @@ each round's ``pretrain/`` metrics to ``<out-dir>/logs_pretrain<total updates>/p
 (give each check its own ``--output``: their default file is per env and seed). ``--override`` continues with some of
 the model's saved settings changed, e.g. ``'{"awr_temperature": 10.0}'`` or ``'{"gamma": 0.995}'`` (V's discount and
 its goal sampling; the frozen low level is not trained, so its own use of gamma does not matter to the checks); the
-networks' sizes cannot change. The dataset must be the one the model
-was pretrained on: a ``train.py --corrupt`` cell's corrupted data are not on disk, so such cells are not supported;
-nor are models that train V and the subgoal policy online (``online_subgoal_training``), whose normalizers were fitted
-on their online data too.
+networks' sizes cannot change. The dataset must be the one the model was pretrained on: a ``train.py --corrupt``
+cell's corrupted data are not on disk, so such cells are not supported; nor are models that train V and the subgoal
+policy online (``online_subgoal_training``), whose normalizers were fitted on their online data too.
 """
 
 from __future__ import annotations
