@@ -108,9 +108,8 @@ def main() -> None:
         "desired_goal": goals.astype(np.float32),
     }
     subgoals = model.predict_subgoal(observation)
-    maze = env.unwrapped.maze
-    in_free_cell = [maze.maze_map[i][j] == 0 for i, j in (maze.cell_xy_to_rowcol(xy) for xy in subgoals)]
-    planner = MazePlanner(maze)
+    planner = MazePlanner(env.unwrapped.maze)
+    in_free_cell = [planner.free[planner.cell_of(*xy)] for xy in subgoals]
     data_ahead = dataset.achieved_goal[rows_ahead(dataset, rows, model.subgoal_steps)]
     ahead = np.linalg.norm(subgoals - dataset.achieved_goal[rows], axis=1)
     to_goal = np.linalg.norm(goals - dataset.achieved_goal[rows], axis=1)

@@ -20,8 +20,8 @@ class MazePlanner:
     """
     Waypoint planner over a gymnasium-robotics maze grid.
 
-    For each target cell a BFS distance field is computed (and cached); the waypoint from a cell is the centre of a
-    4-neighbour cell that is one step closer to the target, or the target itself inside the target cell.
+    For each target cell a BFS distance field is computed once (and cached, read-only); the waypoint from a cell is the
+    centre of a 4-neighbour cell that is one step closer to the target, or the target itself inside the target cell.
 
     :param maze: The ``env.unwrapped.maze`` object of a gymnasium-robotics maze env, or a :class:`MazeLayout`.
     """
@@ -34,6 +34,7 @@ class MazePlanner:
         self.scaling = self.layout.scaling
         self.free = self.layout.free
         self.centres = self.layout.cell_centres()
+        self._distances: dict[tuple[int, int], np.ndarray] = {}
         self._waypoints: dict[tuple[int, int], np.ndarray] = {}
 
     @property
@@ -53,10 +54,24 @@ class MazePlanner:
 
     def distance_field(self, target: tuple[int, int]) -> np.ndarray:
         """
-        BFS distance (in cells) from every free cell to the target cell.
+        BFS distance (in cells) from every free cell to the target cell (cached).
 
         :param target: ``(row, column)`` of the target cell.
-        :return: (rows, cols) float array, ``inf`` for walls and unreachable cells.
+        :return: (rows, cols) read-only float array, ``inf`` for walls and unreachable cells.
+        """
+        target = (int(target[0]), int(target[1]))
+        if target not in self._distances:
+            distance = self._breadth_first_distances(target)
+            distance.setflags(write=False)
+            self._distances[target] = distance
+        return self._distances[target]
+
+    def _breadth_first_distances(self, target: tuple[int, int]) -> np.ndarray:
+        """
+        Compute the distance field of :meth:`distance_field`.
+
+        :param target: ``(row, column)`` of the target cell.
+        :return: (rows, cols) float array.
         """
         distance = np.full((self.n_rows, self.n_cols), np.inf)
         distance[target] = 0.0
