@@ -154,3 +154,24 @@ def test_a_new_generator_version_does_not_read_the_old_versions_cache(tmp_path, 
     monkeypatch.setattr(generate, "_GENERATORS", [dataclasses.replace(spec, version=2), *generate._GENERATORS])
     new = cached_dataset_path("PointMaze_UMaze-v3", 300, seed=0, cache_dir=tmp_path)
     assert new != old and new.endswith("_seed0_v2.npz") and os.path.exists(old) and os.path.exists(new)
+
+
+def test_generated_antmaze_data_and_a_default_made_env_are_refused_before_generation(tmp_path, monkeypatch):
+    """AntMaze's generator records 27-D observations; gym.make's AntMaze has 105: said when the model is built."""
+    import gymnasium as gym
+
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.envs import register_robotics_envs
+
+    monkeypatch.setenv(CACHE_ENV_VAR, str(tmp_path))
+    register_robotics_envs()
+    source = "generated:AntMaze_UMaze-v5?n_steps=300&seed=0"
+    default_env = gym.make("AntMaze_UMaze-v5")
+    expected = r"'observation' has shape \(27,\).*include_cfrc_ext_in_observation=False.*\(105,\)"
+    with pytest.raises(DatasetError, match=expected):
+        check_dataset_source(source, default_env.observation_space, "AntMaze_UMaze-v5")
+    assert not os.path.exists(tmp_path / "datasets")  # refused before anything was generated
+    matching = make_goal_env("AntMaze_UMaze-v5")
+    assert check_dataset_source(source, matching.observation_space, "AntMaze_UMaze-v5") == source
+    default_env.close()
+    matching.close()

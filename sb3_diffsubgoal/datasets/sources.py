@@ -11,17 +11,20 @@ returns ``<cache>/datasets/PointMaze_UMaze-v3_200000_seed0.npz``, generating it 
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import TypeAlias, TypeGuard
 
+import gymnasium as gym
 from gymnasium import spaces
 
 from sb3_diffsubgoal.datasets.cache import check_generation_parameters, ensure_cached
 from sb3_diffsubgoal.datasets.env_match import check_dataset_env, check_generated_env
 from sb3_diffsubgoal.datasets.format import DatasetError, ObservationDataset
 from sb3_diffsubgoal.datasets.formats.minari import find_minari_dataset
-from sb3_diffsubgoal.datasets.generate import find_generator
+from sb3_diffsubgoal.datasets.generate import dataset_env_kwargs, find_generator
 from sb3_diffsubgoal.datasets.loading import load_dataset
+from sb3_diffsubgoal.envs import register_robotics_envs
 
 DatasetSource: TypeAlias = str | os.PathLike | ObservationDataset
 
@@ -130,6 +133,46 @@ def _check_generated_source(source: str) -> GeneratedSource:
     return parsed
 
 
+@functools.cache
+def _generated_observation_shapes(env_id: str) -> dict[str, tuple[int, ...]]:
+    """
+    Observation shapes of an env made with its generator's ``gym.make`` arguments (one env made per id and process).
+
+    :param env_id: Env id with a generator
+    :return: Shape per key of the goal ``Dict`` observation space
+    """
+    register_robotics_envs()
+    env = gym.make(env_id, **dataset_env_kwargs(env_id))
+    try:
+        return {key: space.shape for key, space in env.observation_space.items()}  # type: ignore[attr-defined]
+    finally:
+        env.close()
+
+
+def _check_generated_observations(source: GeneratedSource, observation_space: spaces.Dict) -> None:
+    """
+    Where a generator makes its env with other arguments than ``gym.make``'s defaults (AntMaze-v5: without the 78
+    contact forces), check that the env's observations have the dims of the data it will generate, so that a
+    mismatch is reported when the model is built rather than after the data are generated. Other generators record
+    the env's default observations, which the loaded data are checked against.
+
+    :param source: The parsed source
+    :param observation_space: Goal ``Dict`` observation space of the env
+    """
+    env_kwargs = dataset_env_kwargs(source.env_id)
+    if not env_kwargs or not isinstance(observation_space, spaces.Dict):
+        return
+    for key, shape in _generated_observation_shapes(source.env_id).items():
+        if key in observation_space.spaces and observation_space[key].shape != shape:
+            arguments = ", ".join(f"{name}={value!r}" for name, value in env_kwargs.items())
+            raise DatasetError(
+                f"offline_dataset {str(source)!r}: the generated data's '{key}' has shape {shape} (the generator makes "
+                f"{source.env_id} with {arguments}) but the env's '{key}' space has shape {observation_space[key].shape}: "
+                f"make the env with sb3_diffsubgoal.common.wrappers.make_goal_env({source.env_id!r}), or gym.make with "
+                f"{arguments}"
+            )
+
+
 def _check_path(source: str | os.PathLike) -> str:
     """
     Check that a path source exists, or names a local Minari dataset.
@@ -172,6 +215,7 @@ def check_dataset_source(
     if is_generated_source(source):
         generated = _check_generated_source(source)
         check_generated_env(generated.env_id, env_id, allow_env_mismatch)
+        _check_generated_observations(generated, observation_space)
         return generated
     return _check_path(source)
 
