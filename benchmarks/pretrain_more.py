@@ -6,7 +6,8 @@ checks that need no online training: ``subgoal_validity.py`` (are the subgoals i
 ``subgoal_oracle.py`` (the frozen low level's success with them, and V's ranking of maze distances). A log of each
 round (updates, seconds, the last pretraining metrics) and the provenance go to ``<out-dir>/pretrain_more.json``,
 each round's ``pretrain/`` metrics to ``<out-dir>/logs_pretrain<total updates>/progress.csv`` (its
-``pretrain/steps`` count from 1 in every round).
+``pretrain/steps`` count on from the model's earlier updates; the input statistics stay those the model was fitted
+with).
 
     python benchmarks/pretrain_more.py --model <checkpoints>/PointMaze_Ultra-v3_diffsubgoal_seed0/model.zip \
         --dataset <results>/datasets/PointMaze_Ultra-v3_300000_seed1000.npz --env PointMaze_Ultra-v3 \
@@ -79,10 +80,9 @@ def main() -> None:
     for _ in range(args.rounds):
         start = time.perf_counter()
         model.set_logger(configure(str(out_dir / f"logs_pretrain{updates + args.steps}"), ["csv"]))
-        model.pretrain_steps = args.steps  # the steps of this call of pretrain()
-        metrics = model.pretrain()
         updates += args.steps
-        model.pretrain_steps = updates  # saved: the model's total, as the checks report it
+        model.pretrain_steps = updates  # the new total: pretrain() runs the steps beyond those done
+        metrics = model.pretrain()
         path = out_dir / f"model_pretrain{updates}.zip"
         model.save(path)
         seconds = time.perf_counter() - start

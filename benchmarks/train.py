@@ -17,7 +17,9 @@ benchmark.md's tables from the JSON files. Every evaluation uses the same episod
 
 With ``--checkpoint-dir`` a run saves its model, replay buffer (and RND state) and curve after every evaluation, and
 ``--resume`` continues a stopped run from its newest complete checkpoint, into the same result file, which lists the
-steps it was resumed at. A resumed run is not the same random sequence as an uninterrupted one (SB3's ``load``
+steps it was resumed at. DiffSubgoal's offline phase is checkpointed too, every ``--pretrain-checkpoint-freq``
+updates, so a run stopped during a long pretraining (100k updates on PointMaze Ultra: over an hour here) resumes
+within it. A resumed run is not the same random sequence as an uninterrupted one (SB3's ``load``
 reseeds, and the unfinished episode is dropped). A larger ``--steps`` extends a finished run; a checkpoint made with
 other settings (the data generator's version among them) is refused, and a lock file keeps a second process off a
 cell that is running. With ``--pretrained-dir`` DiffSubgoal's offline phase is saved once per (env, seed, dataset,
@@ -296,6 +298,28 @@ def pretrained_model(args: argparse.Namespace, env) -> DiffSubgoal:
     return model
 
 
+def offline_phase(
+    model, checkpoint: Checkpoint | None, args: argparse.Namespace, resumed_at: list[int], seconds: float
+) -> float:
+    """
+    Run what remains of a model's offline phase (DiffSubgoal's pretraining; d3rlpy's offline training; nothing for
+    SB3's algorithms). With a checkpoint folder DiffSubgoal's is done in rounds of ``--pretrain-checkpoint-freq``
+    updates, each followed by a checkpoint with an empty curve, so that a run killed within it resumes there.
+
+    :param seconds: Pretraining seconds spent before (by the run this one resumes)
+    :return: Pretraining seconds in all
+    """
+    start = time.perf_counter()
+    if checkpoint is not None and args.algo == "diffsubgoal":
+        while not model.pretrained and model._n_pretrain_steps() > 0:
+            model.pretrain(max_updates=args.pretrain_checkpoint_freq)
+            spent = seconds + time.perf_counter() - start
+            timings = {"pretrain_seconds": spent, "train_seconds": spent, "resumed_at": resumed_at, "settings": settings(args)}
+            checkpoint.save(model, [], timings)
+    model.learn(0)  # DiffSubgoal: the offline phase (what is left of it) happens here; SAC: nothing
+    return seconds + time.perf_counter() - start
+
+
 class Checkpoint:
     """
     Model, replay buffer, RND state (``sac_rnd``, ``sac_her_rnd``) and curve of a run after an evaluation, written so
@@ -413,6 +437,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --checkpoint-dir")
+    parser.add_argument("--pretrain-checkpoint-freq", type=int, default=10_000,
+                        help="with --checkpoint-dir: DiffSubgoal's offline updates between two checkpoints")  # fmt: skip
     parser.add_argument("--tag", default="", help="suffix of the result file name")
     parser.add_argument("--out-dir", default="benchmarks/results")
     add_provenance_argument(parser)
@@ -452,15 +478,18 @@ def main() -> None:
         pretrain_seconds, train_seconds = timings["pretrain_seconds"], timings["train_seconds"]
         resumed_at = [*timings.get("resumed_at", []), model.num_timesteps]
         print(f"resumed {run_name} at {model.num_timesteps} steps", flush=True)
+        if not curve:  # stopped within the offline phase
+            print(f"offline phase at {model._n_pretrain_updates} of {model._n_pretrain_steps()} updates", flush=True)
+            pretrain_seconds = train_seconds = offline_phase(model, checkpoint, args, resumed_at, pretrain_seconds)
     else:
         curve, resumed_at = [], []
         start = time.perf_counter()
         if args.algo == "diffsubgoal" and args.pretrained_dir:
             model = pretrained_model(args, env)
+            pretrain_seconds = time.perf_counter() - start
         else:
             model = build_model(args, train_env)
-            model.learn(0)  # DiffSubgoal: offline pretraining happens here; SAC: nothing
-        pretrain_seconds = time.perf_counter() - start
+            pretrain_seconds = offline_phase(model, checkpoint, args, resumed_at, time.perf_counter() - start)
         train_seconds = pretrain_seconds
     done_steps = curve[-1]["steps"] if curve else 0
     while done_steps < args.steps:

@@ -102,6 +102,33 @@ def test_train_resumes_after_sigkill(tmp_path: Path) -> None:
     assert result["resumed_at"] == [killed_at, 1200]
 
 
+def test_train_killed_within_the_offline_phase_resumes_within_it(tmp_path: Path) -> None:
+    """DiffSubgoal's pretraining is checkpointed every --pretrain-checkpoint-freq updates; --resume goes on from there."""
+    command = [sys.executable, str(TRAIN), "--algo", "diffsubgoal", "--env", "PointMaze_UMaze-v3", *TINY.split()]
+    command += ["--steps", "400", "--dataset-steps", "2000", "--pretrain-steps", "3000", "--pretrain-checkpoint-freq", "500"]
+    command += ["--out-dir", str(tmp_path), "--checkpoint-dir", str(tmp_path / "checkpoints"), "--resume"]
+    checkpoint = tmp_path / "checkpoints" / "PointMaze_UMaze-v3_diffsubgoal_seed0"
+    first = subprocess.Popen(command, env=_environment(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for(lambda: (checkpoint / "state.json").exists(), 300, "the first offline-phase checkpoint")
+    finally:
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+    assert json.loads((checkpoint / "state.json").read_text())["curve"] == [], "killed after the offline phase"
+    done = DiffSubgoal.load(checkpoint / "model.zip", device="cpu")._n_pretrain_updates
+    assert done in range(500, 3000, 500)
+
+    resumed = subprocess.run(command, env=_environment(), capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    expected = f"resumed PointMaze_UMaze-v3_diffsubgoal_seed0 at 0 steps\noffline phase at {done} of 3000 updates"
+    assert expected in resumed.stdout
+    result = json.loads((tmp_path / "PointMaze_UMaze-v3_diffsubgoal_seed0.json").read_text())
+    assert [point["steps"] for point in result["curve"]] == [400] and result["resumed_at"] == [0]
+    assert 0 < result["pretrain_seconds"] < result["train_seconds"]
+    final = DiffSubgoal.load(checkpoint / "model.zip", device="cpu")
+    assert final._pretrained and final._n_pretrain_updates == 3000 and final.num_timesteps == 400
+
+
 def test_a_running_cell_is_not_started_twice(tmp_path: Path) -> None:
     command = [sys.executable, str(TRAIN), "--algo", "sac", "--env", "PointMaze_UMaze-v3", *TINY.split()]
     command += ["--out-dir", str(tmp_path), "--checkpoint-dir", str(tmp_path / "checkpoints"), "--resume"]
@@ -385,6 +412,7 @@ def test_pretrain_more_trains_the_high_level_further_and_keeps_the_low_level(tmp
     pretrain_more.main()
     first, second = (DiffSubgoal.load(out / f"model_pretrain{total}.zip", device="cpu") for total in (27, 34))
     assert (first.pretrain_steps, second.pretrain_steps) == (27, 34)
+    assert (first._n_pretrain_updates, second._n_pretrain_updates) == (27, 34)  # each round went on from the last
     assert first.num_timesteps == second.num_timesteps == model.num_timesteps
 
     def parameters(module: th.nn.Module) -> th.Tensor:

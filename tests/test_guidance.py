@@ -144,6 +144,7 @@ def test_stored_intrinsic_rewards_are_forgotten_when_v_changes(model, monkeypatc
     buffer = model.replay_buffer
     saved = buffer.intrinsic_rewards.copy()
     monkeypatch.setattr(model._subgoal_trainer, "pretrain", lambda *args, **kwargs: {})
+    monkeypatch.setattr(model, "pretrain_steps", model.pretrain_steps + 1)  # one more offline step: V changes
     model.pretrain()
     assert np.isnan(buffer.intrinsic_rewards).all()
     buffer.intrinsic_rewards[:] = saved

@@ -147,6 +147,7 @@ def test_model_and_buffer_saved_by_0_1_0_load_and_train_on():
     data = Path(__file__).parent / "data"
     model = DiffSubgoal.load(data / "diffsubgoal_fd9f8a5.zip", env=make_env(), device="cpu")
     model.load_replay_buffer(data / "diffsubgoal_fd9f8a5_buffer.pkl")
+    assert model._pretrained and model._n_pretrain_updates == model.pretrain_steps  # saved before the count: complete
     observation, _ = make_env().reset(seed=3)
     action, _ = model.predict(observation, deterministic=True)
     np.testing.assert_allclose(action, np.load(data / "diffsubgoal_fd9f8a5_action.npy"), atol=1e-6)
@@ -155,3 +156,71 @@ def test_model_and_buffer_saved_by_0_1_0_load_and_train_on():
     model.learn(120, reset_num_timesteps=False)
     assert model.num_timesteps == 350
     assert not np.isnan(model.replay_buffer.intrinsic_rewards[model.replay_buffer.pos - 1]).any()  # new rows: stored
+
+
+def offline_parameters(model: DiffSubgoal) -> th.Tensor:
+    modules = (model.value_net, model.value_net_target, model.subgoal_policy)
+    return th.cat([parameter.detach().flatten() for module in modules for parameter in module.parameters()])
+
+
+@pytest.fixture(scope="module")
+def small_dataset():
+    return generate_dataset(ENV_ID, n_steps=500, seed=0, progress_bar=False)
+
+
+# V 6 steps, the subgoal policy its 4 last ones: a split loop must keep both schedules
+SPLIT_SETTINGS = tiny(pretrain_steps=6, subgoal_pretrain_steps=4, pretrain_batch_size=16, seed=1)
+
+
+def test_offline_phase_split_over_calls_trains_as_one_call(small_dataset):
+    """``pretrain(max_updates=...)`` continues where the last call stopped: the same models as one call gives."""
+    whole = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=small_dataset, **SPLIT_SETTINGS)
+    whole.pretrain()  # direct call before learn: loads the offline data itself
+    split = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=small_dataset, **SPLIT_SETTINGS)
+    for max_updates, done in ((2, 2), (3, 5)):
+        split.pretrain(max_updates=max_updates)
+        assert split._n_pretrain_updates == done and not split.pretrained
+    split.pretrain()
+    assert split._n_pretrain_updates == 6 and split._pretrained and whole._pretrained
+    assert th.equal(offline_parameters(split), offline_parameters(whole))
+    assert split.pretrain() == {} and th.equal(offline_parameters(split), offline_parameters(whole))  # nothing left
+    with pytest.raises(ValueError, match="max_updates must be >= 1 or None, got 0"):
+        split.pretrain(max_updates=0)
+
+
+def test_model_saved_mid_offline_phase_continues_it_after_loading(small_dataset, tmp_path, monkeypatch):
+    path = small_dataset.save(tmp_path / "offline.npz")
+    model = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=path, **SPLIT_SETTINGS)
+    model.pretrain(max_updates=2)
+    model.save(tmp_path / "partial.zip")
+    loaded = DiffSubgoal.load(tmp_path / "partial.zip", env=make_env())
+    assert loaded._n_pretrain_updates == 2 and not loaded._pretrained
+    assert th.equal(offline_parameters(loaded), offline_parameters(model))
+    calls = []
+    original = loaded._subgoal_trainer.pretrain
+
+    def recording(*args, **kwargs):
+        calls.append((kwargs["steps_done"], kwargs["max_steps"]))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(loaded._subgoal_trainer, "pretrain", recording)
+    loaded.learn(0)  # learn runs the 4 steps that remain, once
+    loaded.learn(60)
+    assert calls == [(2, 4)] and loaded._pretrained and loaded._n_pretrain_updates == 6
+    assert not th.equal(offline_parameters(loaded), offline_parameters(model))
+    # raising pretrain_steps of a pretrained model trains it further, from where it stopped
+    loaded.pretrain_steps = 8
+    loaded.pretrain()
+    assert calls[-1] == (6, 2) and loaded._n_pretrain_updates == 8
+
+
+def test_offline_phase_cut_short_without_its_data_is_refused(small_dataset, tmp_path):
+    """An in-memory dataset is not saved with the model: learn says so instead of going online with half a V."""
+    model = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=small_dataset, **SPLIT_SETTINGS)
+    model.pretrain(max_updates=2)
+    model.save(tmp_path / "partial.zip")
+    with pytest.raises(ValueError, match="stopped at 2 of 6 updates and the model has no offline dataset"):
+        DiffSubgoal.load(tmp_path / "partial.zip", env=make_env()).learn(10)
+    given = DiffSubgoal.load(tmp_path / "partial.zip", env=make_env(), offline_dataset=small_dataset)
+    given.learn(0)
+    assert given._pretrained and given._n_pretrain_updates == 6

@@ -293,6 +293,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         self.check_finite = check_finite
         # Saved training state
         self._pretrained = False
+        self._n_pretrain_updates = 0  # offline updates done: a model saved mid-way continues from them
         self._low_level_normalized = False  # the low level's input statistics are fitted (normalize_low_level)
         self._n_subgoal_updates = 0
         # Transient rollout state (not saved)
@@ -393,6 +394,8 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
             device=self.device,
             check_finite=self.check_finite,
         )
+        if self._pretrained and self._n_pretrain_updates == 0:  # saved before the count existed: its phase was complete
+            self._n_pretrain_updates = self._n_pretrain_steps()
 
     def _create_aliases(self) -> None:
         super()._create_aliases()
@@ -428,6 +431,12 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         has_offline_data = False
         if not self._pretrained or self.online_subgoal_training:
             has_offline_data = self._load_offline_dataset()
+        if not self._pretrained and 0 < self._n_pretrain_updates and not has_offline_data:
+            raise ValueError(
+                f"the offline phase stopped at {self._n_pretrain_updates} of {self._n_pretrain_steps()} updates and the "
+                "model has no offline dataset to finish it (an in-memory dataset is not saved with the model): pass it "
+                "again, DiffSubgoal.load(path, env, offline_dataset=...)"
+            )
         if not self._pretrained and self._n_pretrain_steps() > 0 and has_offline_data:
             self.pretrain(progress_bar=progress_bar)
             self.start_time = time.time_ns()  # time/fps and time/time_elapsed count the online phase only
@@ -471,25 +480,49 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         """Steps of the offline phase: the larger of V's and the subgoal policy's."""
         return max(self.pretrain_steps, self.subgoal_pretrain_steps or 0)
 
-    def pretrain(self, progress_bar: bool = False) -> dict[str, float]:
+    @property
+    def pretrained(self) -> bool:
+        """Whether the offline phase is complete (``learn`` will not pretrain again)."""
+        return self._pretrained
+
+    def pretrain(self, progress_bar: bool = False, max_updates: int | None = None) -> dict[str, float]:
         """
-        Offline phase: ``pretrain_steps`` gradient steps of V and of the subgoal policy (``subgoal_pretrain_steps``
-        of it where given) on the trajectory store, logged under ``pretrain/``. ``learn`` calls it once; the flag is
-        saved with the model.
+        Offline phase: the gradient steps of V and of the subgoal policy still to do of ``pretrain_steps``
+        (``subgoal_pretrain_steps`` of the policy where given) on the offline trajectories, logged under
+        ``pretrain/``; or at most ``max_updates`` of them. ``learn`` calls it for the steps that remain, once; the
+        count of steps done is saved with the model, so a model saved after a partial call continues where it
+        stopped (``DiffSubgoal.load(path, env).pretrain()``; the offline dataset is loaded first if it is not yet).
+        Raising ``pretrain_steps`` of a pretrained model trains it further.
 
         :param progress_bar: Show a progress bar
-        :return: The metrics of the last logging interval
+        :param max_updates: Run at most this many of the remaining steps (None: all of them)
+        :return: The metrics of the last logging interval (empty when no step was left)
         """
+        if max_updates is not None and max_updates < 1:
+            raise ValueError(f"max_updates must be >= 1 or None, got {max_updates}")
+        remaining = self._n_pretrain_steps() - self._n_pretrain_updates
+        if remaining <= 0:
+            return {}
+        if self.replay_buffer is None:  # a model loaded without env (ReplayBufferOnLearn)
+            if self.env is None:
+                raise ValueError("pretrain() needs the model's env: pass env= to DiffSubgoal.load or call set_env")
+            self._make_replay_buffer()
+        if not self._load_offline_dataset():
+            raise ValueError("pretrain() needs offline trajectories: build the model with offline_dataset=")
+        n_updates = remaining if max_updates is None else min(max_updates, remaining)
         metrics = self._subgoal_trainer.pretrain(
             self.replay_buffer,
             self.pretrain_steps,
             self.pretrain_batch_size,
-            self.logger,
+            getattr(self, "_logger", None),  # set up by learn(); a direct call before it logs nothing
             progress_bar,
             n_subgoal_policy_steps=self.subgoal_pretrain_steps,
+            steps_done=self._n_pretrain_updates,
+            max_steps=n_updates,
         )
+        self._n_pretrain_updates += n_updates
         self.replay_buffer.forget_intrinsic_rewards()  # computed with the V before this training, if any
-        self._pretrained = True
+        self._pretrained = self._n_pretrain_updates >= self._n_pretrain_steps()
         return metrics
 
     # ------------------------------------------------------------------ acting

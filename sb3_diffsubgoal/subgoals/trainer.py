@@ -168,13 +168,17 @@ class SubgoalTrainer:
         progress_bar: bool = False,
         log_interval: int = 1000,
         n_subgoal_policy_steps: int | None = None,
+        steps_done: int = 0,
+        max_steps: int | None = None,
     ) -> dict[str, float]:
         """
         Offline pretraining loop: ``n_steps`` steps of V and ``n_subgoal_policy_steps`` of the subgoal policy (by
         default as many), logged as ``pretrain/<metric>`` (averaged over each ``log_interval``) with
-        ``pretrain/steps`` as the x axis and ``pretrain/time_elapsed`` (s). With two different counts the loop runs
-        the larger one: V takes its steps first and the subgoal policy its steps last (fewer policy steps all see the
-        most trained V; more, and the first ones see V still training).
+        ``pretrain/steps`` as the x axis and ``pretrain/time_elapsed`` (s, of this call). With two different counts
+        the loop runs the larger one: V takes its steps first and the subgoal policy its steps last (fewer policy
+        steps all see the most trained V; more, and the first ones see V still training). The loop may be split over
+        several calls (``steps_done``, ``max_steps``): the input statistics are fitted in the first call only, so a
+        continued loop trains the same models on the same inputs.
 
         :param source: Replay buffer with the trajectories
         :param n_steps: Number of gradient steps of each model (of V alone when ``n_subgoal_policy_steps`` is given)
@@ -183,22 +187,26 @@ class SubgoalTrainer:
         :param progress_bar: Show a tqdm progress bar
         :param log_interval: Steps between two logger dumps
         :param n_subgoal_policy_steps: Number of gradient steps of the subgoal policy (None: ``n_steps``)
-        :return: Metrics averaged over the last interval
+        :param steps_done: Steps of this loop done by earlier calls (0: start it)
+        :param max_steps: Run at most this many of the remaining steps (None: all of them)
+        :return: Metrics averaged over the last interval (empty when no step was left)
         """
         n_policy_steps = n_steps if n_subgoal_policy_steps is None else n_subgoal_policy_steps
         n_total = max(n_steps, n_policy_steps)
         first_policy_step = n_total - n_policy_steps + 1
+        last_step = n_total if max_steps is None else min(n_total, steps_done + max_steps)
         start = time.perf_counter()
-        self.fit_normalizers(source.trajectories)
+        if steps_done == 0:
+            self.fit_normalizers(source.trajectories)
         window = TrainingMetrics()
         averages: dict[str, Any] = {}
         for step in make_progress_bar(
-            range(1, n_total + 1), desc="pretraining V and subgoal policy", disable=not progress_bar
+            range(steps_done + 1, last_step + 1), desc="pretraining V and subgoal policy", disable=not progress_bar
         ):
             window.add(
                 step, self.train_step(source, batch_size, value=step <= n_steps, subgoal_policy=step >= first_policy_step)
             )
-            if step % log_interval == 0 or step == n_total:
+            if step % log_interval == 0 or step == last_step:
                 averages = window.read("pretraining" if self.check_finite else None)
                 if self.check_finite:
                     networks = {"value_net": self.value_net, "subgoal_policy": self.subgoal_policy}
