@@ -34,9 +34,8 @@ from pathlib import Path
 import torch as th
 from provenance import add_provenance_argument, provenance, write_json
 from stable_baselines3.common.logger import configure
-from subgoal_validity import sha256
+from subgoal_validity import load_pretrained, sha256
 
-from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import load_dataset
 
@@ -61,7 +60,7 @@ def main() -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     env = make_goal_env(args.env, continuing_task=False)
     overrides = json.loads(args.override)
-    model = DiffSubgoal.load(args.model, env=env, device="cpu", custom_objects=overrides)
+    model = load_pretrained(args.model, env=env, device="cpu", custom_objects=overrides)
     not_applied = {key: value for key, value in overrides.items() if getattr(model, key, object()) != value}
     if not_applied:
         raise ValueError(f"--override {not_applied}: not settings saved with {args.model}")

@@ -21,7 +21,7 @@ import numpy as np
 import torch as th
 from provenance import add_provenance_argument, provenance, write_json
 from scipy.stats import spearmanr
-from subgoal_validity import sha256
+from subgoal_validity import load_pretrained, sha256
 from train import goal_cell_kwargs
 
 from sb3_diffsubgoal import DiffSubgoal
@@ -132,7 +132,7 @@ def main() -> None:
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
     env = make_goal_env(args.env, continuing_task=False, **goal_cell_kwargs(args))
-    model = DiffSubgoal.load(args.model, device="cpu")
+    model = load_pretrained(args.model, device="cpu")
     planner = MazePlanner(env.unwrapped.maze)
     high_levels: dict[str, Propose] = {
         "learned": model.predict_subgoal,

@@ -37,6 +37,24 @@ def sha256(path: str) -> str:
     return digest.hexdigest()
 
 
+def load_pretrained(path: str, **kwargs) -> DiffSubgoal:
+    """
+    ``DiffSubgoal.load`` of a model whose offline phase is complete (not a checkpoint taken within it, whose subgoal
+    policy is half-trained and whose low level is untrained).
+
+    :param path: The model zip
+    :param kwargs: Passed to ``DiffSubgoal.load``
+    :return: The model
+    """
+    model = DiffSubgoal.load(path, **kwargs)
+    if not model.pretrained:
+        raise ValueError(
+            f"{path}: its offline phase stopped at {model._n_pretrain_updates} of {model._n_pretrain_steps()} updates "
+            "(a checkpoint taken within it); check a model that finished it"
+        )
+    return model
+
+
 # BFS cells from the state's cell to the goal's: the pairs are also split by these ranges (first, last)
 CELL_RANGES = ((1, 3), (4, 7), (8, 15), (16, None))
 KINDS = ("nearer", "as_near", "farther", "in_walls")
@@ -97,7 +115,7 @@ def main() -> None:
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
     env = make_goal_env(args.env, continuing_task=False)
-    model = DiffSubgoal.load(args.model)
+    model = load_pretrained(args.model)
     dataset = load_dataset(args.dataset, env=env)
     rng = np.random.default_rng(args.seed)
     rows = rng.integers(0, dataset.n_states, size=args.n)

@@ -19,13 +19,13 @@ With ``--checkpoint-dir`` a run saves its model, replay buffer (and RND state) a
 ``--resume`` continues a stopped run from its newest complete checkpoint, into the same result file, which lists the
 steps it was resumed at. DiffSubgoal's offline phase is checkpointed too, every ``--pretrain-checkpoint-freq``
 updates, so a run stopped during a long pretraining (100k updates on PointMaze Ultra: over an hour here) resumes
-within it. A resumed run is not the same random sequence as an uninterrupted one (SB3's ``load``
-reseeds, and the unfinished episode is dropped). A larger ``--steps`` extends a finished run; a checkpoint made with
-other settings (the data generator's version among them) is refused, and a lock file keeps a second process off a
-cell that is running. With ``--pretrained-dir`` DiffSubgoal's offline phase is saved once per (env, seed, dataset,
-generator version, pretraining) and reused, so
-runs that differ only online (e.g. ``--guidance-goal``) start from the same V and subgoal policy (their
-``pretrain_seconds`` then only count the loading).
+within it (not with ``--pretrained-dir``, whose offline phase runs in one go). A resumed run is not the same random
+sequence as an uninterrupted one (SB3's ``load`` reseeds, and the unfinished episode is dropped). A larger ``--steps``
+extends a finished run; a checkpoint made with other settings (the data generator's version among them) is refused,
+and a lock file keeps a second process off a cell that is running. With ``--pretrained-dir`` DiffSubgoal's offline
+phase is saved once per (env, seed, dataset, generator version, pretraining) and reused, so runs that differ only
+online (e.g. ``--guidance-goal``) start from the same V and subgoal policy (their ``pretrain_seconds`` then only count
+the loading).
 
     python benchmarks/train.py --algo diffsubgoal --env PointMaze_UMaze-v3 --steps 30000 --seed 0
 """
@@ -309,13 +309,14 @@ def offline_phase(
     :param seconds: Pretraining seconds spent before (by the run this one resumes)
     :return: Pretraining seconds in all
     """
-    start = time.perf_counter()
     if checkpoint is not None and args.algo == "diffsubgoal":
         while not model.pretrained and model._n_pretrain_steps() > 0:
+            start = time.perf_counter()
             model.pretrain(max_updates=args.pretrain_checkpoint_freq)
-            spent = seconds + time.perf_counter() - start
-            timings = {"pretrain_seconds": spent, "train_seconds": spent, "resumed_at": resumed_at, "settings": settings(args)}
-            checkpoint.save(model, [], timings)
+            seconds += time.perf_counter() - start  # the checkpoints are not counted, as in the online phase
+            timings = {"pretrain_seconds": seconds, "train_seconds": seconds, "resumed_at": resumed_at}
+            checkpoint.save(model, [], {**timings, "settings": settings(args)})
+    start = time.perf_counter()
     model.learn(0)  # DiffSubgoal: the offline phase (what is left of it) happens here; SAC: nothing
     return seconds + time.perf_counter() - start
 
@@ -394,6 +395,14 @@ class Checkpoint:
             sys.exit(f"{folder} is at {state['curve'][-1]['steps']} steps, past --steps {steps}")
 
 
+def positive_int(text: str) -> int:
+    """An integer argument >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def json_object(text: str) -> str:
     """A JSON object argument (``--algo-kwargs``, ``--corrupt-kwargs``), kept as its canonical text (sorted keys)."""
     try:
@@ -437,7 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --checkpoint-dir")
-    parser.add_argument("--pretrain-checkpoint-freq", type=int, default=10_000,
+    parser.add_argument("--pretrain-checkpoint-freq", type=positive_int, default=10_000,
                         help="with --checkpoint-dir: DiffSubgoal's offline updates between two checkpoints")  # fmt: skip
     parser.add_argument("--tag", default="", help="suffix of the result file name")
     parser.add_argument("--out-dir", default="benchmarks/results")

@@ -114,8 +114,10 @@ def test_train_killed_within_the_offline_phase_resumes_within_it(tmp_path: Path)
     finally:
         first.send_signal(signal.SIGKILL)
         first.wait()
-    assert json.loads((checkpoint / "state.json").read_text())["curve"] == [], "killed after the offline phase"
-    done = DiffSubgoal.load(checkpoint / "model.zip", device="cpu")._n_pretrain_updates
+    complete = checkpoint if (checkpoint / "state.json").exists() else checkpoint.with_name(checkpoint.name + ".old")
+    state = json.loads((complete / "state.json").read_text())  # (the kill may have come within a later save)
+    assert state["curve"] == [], "killed after the offline phase"
+    done = DiffSubgoal.load(complete / "model.zip", device="cpu")._n_pretrain_updates
     assert done in range(500, 3000, 500)
 
     resumed = subprocess.run(command, env=_environment(), capture_output=True, text=True, timeout=300)
@@ -124,7 +126,7 @@ def test_train_killed_within_the_offline_phase_resumes_within_it(tmp_path: Path)
     assert expected in resumed.stdout
     result = json.loads((tmp_path / "PointMaze_UMaze-v3_diffsubgoal_seed0.json").read_text())
     assert [point["steps"] for point in result["curve"]] == [400] and result["resumed_at"] == [0]
-    assert 0 < result["pretrain_seconds"] < result["train_seconds"]
+    assert state["pretrain_seconds"] < result["pretrain_seconds"] < result["train_seconds"]  # the rest ran offline
     final = DiffSubgoal.load(checkpoint / "model.zip", device="cpu")
     assert final._pretrained and final._n_pretrain_updates == 3000 and final.num_timesteps == 400
 
@@ -344,6 +346,22 @@ def test_the_oracle_high_level_walks_the_shortest_path() -> None:
         np.testing.assert_allclose(subgoal[0], maze.cell_rowcol_to_xy(np.array(cell)), atol=1e-6)
     for cells_ahead in (6, 9):
         np.testing.assert_allclose(subgoal_oracle.oracle_subgoals(planner, cells_ahead)(observation, True)[0], goal, atol=1e-6)
+
+
+def test_the_subgoal_checks_refuse_a_model_taken_within_its_offline_phase(tmp_path: Path) -> None:
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets import generate_dataset
+
+    dataset = generate_dataset("PointMaze_UMaze-v3", n_steps=500, seed=0, progress_bar=False)
+    model = DiffSubgoal("MultiInputPolicy", make_goal_env("PointMaze_UMaze-v3"), offline_dataset=dataset, **MICRO)
+    model.pretrain(max_updates=5)
+    model.save(tmp_path / "partial.zip")
+    load_pretrained = import_benchmark_script("subgoal_validity").load_pretrained
+    with pytest.raises(ValueError, match="its offline phase stopped at 5 of 20 updates"):
+        load_pretrained(str(tmp_path / "partial.zip"))
+    model.pretrain()
+    model.save(tmp_path / "complete.zip")
+    assert load_pretrained(str(tmp_path / "complete.zip")).pretrained
 
 
 def test_subgoal_validity_says_where_the_subgoals_lead() -> None:

@@ -159,8 +159,9 @@ def test_model_and_buffer_saved_by_0_1_0_load_and_train_on():
 
 
 def offline_parameters(model: DiffSubgoal) -> th.Tensor:
+    """V, its target and the subgoal policy: weights and buffers (the input statistics among them)."""
     modules = (model.value_net, model.value_net_target, model.subgoal_policy)
-    return th.cat([parameter.detach().flatten() for module in modules for parameter in module.parameters()])
+    return th.cat([tensor.detach().flatten().float() for module in modules for tensor in module.state_dict().values()])
 
 
 @pytest.fixture(scope="module")
@@ -224,3 +225,26 @@ def test_offline_phase_cut_short_without_its_data_is_refused(small_dataset, tmp_
     given = DiffSubgoal.load(tmp_path / "partial.zip", env=make_env(), offline_dataset=small_dataset)
     given.learn(0)
     assert given._pretrained and given._n_pretrain_updates == 6
+
+
+def test_a_continued_offline_phase_keeps_its_input_statistics(small_dataset):
+    """The normalizers are fitted when the phase starts, not again when it goes on (here on a store with more data)."""
+    model = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=small_dataset, **SPLIT_SETTINGS)
+    model.pretrain(max_updates=2)
+    statistics = {key: value.clone() for key, value in model.value_net.state_normalizer.state_dict().items()}
+    model.replay_buffer.add_trajectories(generate_dataset(ENV_ID, n_steps=300, seed=7, progress_bar=False))
+    model.pretrain(max_updates=2)
+    for key, value in model.value_net.state_normalizer.state_dict().items():
+        assert th.equal(value, statistics[key]), key
+
+
+def test_pretrained_flag_follows_the_count(small_dataset):
+    model = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=small_dataset, **SPLIT_SETTINGS)
+    model.pretrain(max_updates=4)
+    model.pretrain_steps = 4  # lowered to the count done (the policy's 4 steps came last: 2 of them ran)
+    assert model.pretrain() == {} and model.pretrained
+    model.pretrain_steps = 8  # trained further in part: still a usable high level meanwhile
+    model.pretrain(max_updates=1)
+    assert model.pretrained and model._n_pretrain_updates == 5
+    untouched = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=small_dataset, **tiny(pretrain_steps=0))
+    assert untouched.pretrain() == {} and not untouched.pretrained  # nothing trained: the env goal stays the subgoal

@@ -395,7 +395,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
             check_finite=self.check_finite,
         )
         if self._pretrained and self._n_pretrain_updates == 0:  # saved before the count existed: its phase was complete
-            self._n_pretrain_updates = self._n_pretrain_steps()
+            self._n_pretrain_updates = self._n_pretrain_steps()  # (as load's custom_objects / kwargs set the steps)
 
     def _create_aliases(self) -> None:
         super()._create_aliases()
@@ -431,14 +431,14 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         has_offline_data = False
         if not self._pretrained or self.online_subgoal_training:
             has_offline_data = self._load_offline_dataset()
-        if not self._pretrained and 0 < self._n_pretrain_updates and not has_offline_data:
+        if not self._pretrained and 0 < self._n_pretrain_updates < self._n_pretrain_steps() and not has_offline_data:
             raise ValueError(
                 f"the offline phase stopped at {self._n_pretrain_updates} of {self._n_pretrain_steps()} updates and the "
                 "model has no offline dataset to finish it (an in-memory dataset is not saved with the model): pass it "
                 "again, DiffSubgoal.load(path, env, offline_dataset=...)"
             )
         if not self._pretrained and self._n_pretrain_steps() > 0 and has_offline_data:
-            self.pretrain(progress_bar=progress_bar)
+            self.pretrain(progress_bar=progress_bar)  # what is left of it
             self.start_time = time.time_ns()  # time/fps and time/time_elapsed count the online phase only
         return result
 
@@ -492,7 +492,8 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         ``pretrain/``; or at most ``max_updates`` of them. ``learn`` calls it for the steps that remain, once; the
         count of steps done is saved with the model, so a model saved after a partial call continues where it
         stopped (``DiffSubgoal.load(path, env).pretrain()``; the offline dataset is loaded first if it is not yet).
-        Raising ``pretrain_steps`` of a pretrained model trains it further.
+        Raising ``pretrain_steps`` of a pretrained model (``subgoal_pretrain_steps=None``: one count for both) trains
+        it further. A call before the first ``learn`` logs only to a logger given with ``set_logger``.
 
         :param progress_bar: Show a progress bar
         :param max_updates: Run at most this many of the remaining steps (None: all of them)
@@ -502,6 +503,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
             raise ValueError(f"max_updates must be >= 1 or None, got {max_updates}")
         remaining = self._n_pretrain_steps() - self._n_pretrain_updates
         if remaining <= 0:
+            self._pretrained = self._pretrained or self._n_pretrain_updates > 0  # e.g. pretrain_steps lowered to the count
             return {}
         if self.replay_buffer is None:  # a model loaded without env (ReplayBufferOnLearn)
             if self.env is None:
@@ -522,7 +524,8 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         )
         self._n_pretrain_updates += n_updates
         self.replay_buffer.forget_intrinsic_rewards()  # computed with the V before this training, if any
-        self._pretrained = self._n_pretrain_updates >= self._n_pretrain_steps()
+        # a complete phase trained further (pretrain_steps raised) keeps proposing subgoals while it goes on
+        self._pretrained = self._pretrained or self._n_pretrain_updates >= self._n_pretrain_steps()
         return metrics
 
     # ------------------------------------------------------------------ acting
