@@ -93,6 +93,7 @@ class MazePlanner:
         :return: (rows, cols, 2) array; NaN where the waypoint is the target itself
             (the target cell, walls, unreachable cells).
         """
+        target = (int(target[0]), int(target[1]))
         if target not in self._waypoints:
             self._waypoints[target] = self._build_waypoint_table(target)
         return self._waypoints[target]
