@@ -715,6 +715,8 @@ STUDIES = {
     "pretrain_large": Study(("pointmaze_large", "pointmaze_large_pretrain"), "pretrain_steps", "diffsubgoal"),
     # DiffSubgoal's subgoal step on Ultra: the comparison's k = 50 cells and grid pointmaze_ultra_k25's k = 25 ones
     "ultra_subgoal_steps": Study(("pointmaze_ultra", "pointmaze_ultra_k25"), "subgoal_steps", "diffsubgoal"),
+    # DiffSubgoal's pretraining budget on Ultra: the comparison's 40k-update cells and grid pointmaze_ultra_pretrain's 100k
+    "ultra_pretrain_steps": Study(("pointmaze_ultra", "pointmaze_ultra_pretrain"), "pretrain_steps", "diffsubgoal"),
     # The ablations grid (benchmarks/grid.py ablations_medium, run with --results benchmarks/results/ablations_medium):
     # one row and curve per variant, named by its result tag; the grid's variants that did not run get a row too
     "ablations_medium": Study(
