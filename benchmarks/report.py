@@ -254,7 +254,7 @@ def table_env(env: str, algos: dict[str, list[dict]]) -> str:
         by_step = ", ".join(f"{step // 1000}k: {value:.2f}" for step, value in zip(steps, success.mean(axis=0), strict=True))
         finals = ", ".join(f"{run['curve'][-1]['success_rate']:.2f}" for run in runs)
         per_step = np.mean([run["seconds_per_step_online"] for run in runs])
-        pretrain = np.mean([run["pretrain_seconds"] for run in runs])
+        pretrain = np.mean([offline_seconds(run) for run in runs])
         lines.append(
             f"| {LABELS.get(algo, algo)} | {len(runs)} | {by_step} | {finals} | {per_step * 1000:.1f} ms | {pretrain:.0f} |"
         )
@@ -265,6 +265,15 @@ def mean_and_ci(values: np.ndarray) -> tuple[float, float]:
     """Mean over seeds and the half-width of its 95 % Student-t confidence interval (0 for one seed)."""
     mean, half_width = mean_and_t_interval(np.asarray(values, dtype=float)[:, None])
     return float(mean[0]), float(half_width[0])
+
+
+def offline_seconds(run: dict) -> float:
+    """
+    A run's "pretraining s": its offline phase plus generating its dataset when the cache did not hold it. ``train.py``
+    records the generation apart (``dataset_seconds``); result files made before that counted it in
+    ``pretrain_seconds``.
+    """
+    return run["pretrain_seconds"] + (run.get("dataset_seconds") or 0.0)
 
 
 def steps_to(steps: np.ndarray, success: np.ndarray, threshold: float) -> str:
@@ -328,7 +337,7 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
                 f"{steps_to(steps, success, threshold)} ({ratio})" if reference else steps_to(steps, success, threshold)
             )
         per_step = np.mean([run["seconds_per_step_online"] for run in runs]) * 1000
-        pretrain = np.mean([run["pretrain_seconds"] for run in runs])
+        pretrain = np.mean([offline_seconds(run) for run in runs])
         inputs = INPUTS.get(algo, "?").format(**runs[0]["args"])
         lines.append(
             f"| {run_label(runs[0])} | {seeds} | {'; '.join(cells)} | {to[0.5]} | {to[0.8]} | {per_step:.1f} |"

@@ -25,7 +25,7 @@ extends a finished run; a checkpoint made with other settings (the data generato
 and a lock file keeps a second process off a cell that is running. With ``--pretrained-dir`` DiffSubgoal's offline
 phase is saved once per (env, seed, dataset, generator version, pretraining) and reused, so runs that differ only
 online (e.g. ``--guidance-goal``) start from the same V and subgoal policy (their ``pretrain_seconds`` then only count
-the loading).
+the loading). Generating a dataset that is not cached yet is timed apart, as ``dataset_seconds``.
 
     python benchmarks/train.py --algo diffsubgoal --env PointMaze_UMaze-v3 --steps 30000 --seed 0
 """
@@ -176,18 +176,40 @@ def pretrained_path(args: argparse.Namespace) -> Path:
     return Path(args.pretrained_dir) / f"{name}.zip"
 
 
-def prior_dataset(args: argparse.Namespace, env) -> ObservationDataset:
+def prior_dataset_path(args: argparse.Namespace) -> Path:
     """
-    ExPLORe's prior data: the trajectories of the DiffSubgoal cell with the same seed (same generator, seed and size),
-    with their actions, kept in ``<out-dir>/datasets/`` next to the action-free file.
+    ExPLORe's and d3rlpy's prior data: the trajectories of the DiffSubgoal cell with the same seed (same generator,
+    seed and size), with their actions, kept in ``<out-dir>/datasets/`` next to the action-free file; generated when
+    absent.
     """
     path = Path(cache_file(args.env, args.dataset_steps, 1000 + args.seed, cache_dir=args.out_dir))  # not generated
     with_actions = path.with_name(path.stem + "_actions.npz")
-    if with_actions.exists():
-        return load_dataset(with_actions, env=env)
-    dataset = generate_dataset(args.env, args.dataset_steps, seed=1000 + args.seed, keep_actions=True, progress_bar=False)
-    write_atomically(dataset, str(with_actions))
-    return dataset
+    if not with_actions.exists():
+        dataset = generate_dataset(args.env, args.dataset_steps, seed=1000 + args.seed, keep_actions=True, progress_bar=False)
+        write_atomically(dataset, str(with_actions))
+    return with_actions
+
+
+def prior_dataset(args: argparse.Namespace, env) -> ObservationDataset:
+    """The prior data of :func:`prior_dataset_path`, loaded and checked against ``env``."""
+    return load_dataset(prior_dataset_path(args), env=env)
+
+
+def prepare_dataset(args: argparse.Namespace) -> float:
+    """
+    Generate the dataset a cell learns from when it is not cached yet (DiffSubgoal's action-free one; ExPLORe's and
+    d3rlpy's with actions), so that generating it is timed apart from the offline phase.
+
+    :return: Seconds spent (about 0 when the cache already holds it; 0 for algorithms without a dataset)
+    """
+    start = time.perf_counter()
+    if args.algo == "diffsubgoal":
+        cached_dataset_path(args.env, args.dataset_steps, seed=1000 + args.seed, cache_dir=args.out_dir)
+    elif args.algo == "explore" or args.algo in D3RLPY_ALGORITHMS:
+        prior_dataset_path(args)
+    else:
+        return 0.0
+    return time.perf_counter() - start
 
 
 class OfflineToOnlineCell:
@@ -299,7 +321,12 @@ def pretrained_model(args: argparse.Namespace, env) -> DiffSubgoal:
 
 
 def offline_phase(
-    model, checkpoint: Checkpoint | None, args: argparse.Namespace, resumed_at: list[int], seconds: float
+    model,
+    checkpoint: Checkpoint | None,
+    args: argparse.Namespace,
+    resumed_at: list[int],
+    seconds: float,
+    dataset_seconds: float | None,
 ) -> float:
     """
     Run what remains of a model's offline phase (DiffSubgoal's pretraining; d3rlpy's offline training; nothing for
@@ -307,6 +334,7 @@ def offline_phase(
     updates, each followed by a checkpoint with an empty curve, so that a run killed within it resumes there.
 
     :param seconds: Pretraining seconds spent before (by the run this one resumes)
+    :param dataset_seconds: Seconds spent generating the dataset (kept in the checkpoints)
     :return: Pretraining seconds in all
     """
     if checkpoint is not None and args.algo == "diffsubgoal":
@@ -314,7 +342,8 @@ def offline_phase(
             start = time.perf_counter()
             model.pretrain(max_updates=args.pretrain_checkpoint_freq)
             seconds += time.perf_counter() - start  # the checkpoints are not counted, as in the online phase
-            timings = {"pretrain_seconds": seconds, "train_seconds": seconds, "resumed_at": resumed_at}
+            timings = {"pretrain_seconds": seconds, "train_seconds": seconds, "dataset_seconds": dataset_seconds}
+            timings["resumed_at"] = resumed_at
             checkpoint.save(model, [], {**timings, "settings": settings(args)})
     start = time.perf_counter()
     model.learn(0)  # DiffSubgoal: the offline phase (what is left of it) happens here; SAC: nothing
@@ -485,20 +514,24 @@ def main() -> None:
     if restored is not None:
         model, curve, timings = restored
         pretrain_seconds, train_seconds = timings["pretrain_seconds"], timings["train_seconds"]
+        dataset_seconds = timings.get("dataset_seconds")  # None: a checkpoint of a run that counted it in pretraining
         resumed_at = [*timings.get("resumed_at", []), model.num_timesteps]
         print(f"resumed {run_name} at {model.num_timesteps} steps", flush=True)
         if not curve:  # stopped within the offline phase
             print(f"offline phase at {model._n_pretrain_updates} of {model._n_pretrain_steps()} updates", flush=True)
-            pretrain_seconds = train_seconds = offline_phase(model, checkpoint, args, resumed_at, pretrain_seconds)
+            pretrain_seconds = offline_phase(model, checkpoint, args, resumed_at, pretrain_seconds, dataset_seconds)
+            train_seconds = pretrain_seconds
     else:
         curve, resumed_at = [], []
+        reuses_pretrained = args.algo == "diffsubgoal" and bool(args.pretrained_dir) and pretrained_path(args).exists()
+        dataset_seconds = 0.0 if reuses_pretrained else prepare_dataset(args)
         start = time.perf_counter()
         if args.algo == "diffsubgoal" and args.pretrained_dir:
             model = pretrained_model(args, env)
             pretrain_seconds = time.perf_counter() - start
         else:
             model = build_model(args, train_env)
-            pretrain_seconds = offline_phase(model, checkpoint, args, resumed_at, time.perf_counter() - start)
+            pretrain_seconds = offline_phase(model, checkpoint, args, resumed_at, time.perf_counter() - start, dataset_seconds)
         train_seconds = pretrain_seconds
     done_steps = curve[-1]["steps"] if curve else 0
     while done_steps < args.steps:
@@ -515,6 +548,7 @@ def main() -> None:
         timings = {
             "pretrain_seconds": pretrain_seconds,
             "train_seconds": train_seconds,
+            "dataset_seconds": dataset_seconds,
             "resumed_at": resumed_at,
             "settings": settings(args),
         }
@@ -530,6 +564,7 @@ def main() -> None:
         "curve": curve,
         "train_seconds": train_seconds,
         "pretrain_seconds": pretrain_seconds,
+        "dataset_seconds": dataset_seconds,
         "seconds_per_step_online": (train_seconds - pretrain_seconds) / args.steps,
         "resumed_at": resumed_at,
         "settings": settings(args),

@@ -100,6 +100,7 @@ def test_train_resumes_after_sigkill(tmp_path: Path) -> None:
     result = json.loads((tmp_path / "PointMaze_UMaze-v3_sac_her_rnd_seed0.json").read_text())
     assert [point["steps"] for point in result["curve"]] == [400, 800, 1200, 1600]
     assert result["resumed_at"] == [killed_at, 1200]
+    assert result["dataset_seconds"] == 0.0  # SAC learns from no dataset
 
 
 def test_train_killed_within_the_offline_phase_resumes_within_it(tmp_path: Path) -> None:
@@ -127,6 +128,7 @@ def test_train_killed_within_the_offline_phase_resumes_within_it(tmp_path: Path)
     result = json.loads((tmp_path / "PointMaze_UMaze-v3_diffsubgoal_seed0.json").read_text())
     assert [point["steps"] for point in result["curve"]] == [400] and result["resumed_at"] == [0]
     assert state["pretrain_seconds"] < result["pretrain_seconds"] < result["train_seconds"]  # the rest ran offline
+    assert state["dataset_seconds"] > 0 and result["dataset_seconds"] == state["dataset_seconds"]  # generated once
     final = DiffSubgoal.load(checkpoint / "model.zip", device="cpu")
     assert final._pretrained and final._n_pretrain_updates == 3000 and final.num_timesteps == 400
 
