@@ -48,8 +48,9 @@ def load_pretrained(path: str, **kwargs) -> DiffSubgoal:
     """
     model = DiffSubgoal.load(path, **kwargs)
     if not model.pretrained:
+        done, planned = model.pretrain_progress
         raise ValueError(
-            f"{path}: its offline phase stopped at {model._n_pretrain_updates} of {model._n_pretrain_steps()} updates "
+            f"{path}: its offline phase stopped at {done} of {planned} updates "
             "(a checkpoint taken within it); check a model that finished it"
         )
     return model

@@ -338,7 +338,7 @@ def offline_phase(
     :return: Pretraining seconds in all
     """
     if checkpoint is not None and args.algo == "diffsubgoal":
-        while not model.pretrained and model._n_pretrain_steps() > 0:
+        while not model.pretrained and model.pretrain_progress[1] > 0:
             start = time.perf_counter()
             model.pretrain(max_updates=args.pretrain_checkpoint_freq)
             seconds += time.perf_counter() - start  # the checkpoints are not counted, as in the online phase
@@ -518,7 +518,8 @@ def main() -> None:
         resumed_at = [*timings.get("resumed_at", []), model.num_timesteps]
         print(f"resumed {run_name} at {model.num_timesteps} steps", flush=True)
         if not curve:  # stopped within the offline phase
-            print(f"offline phase at {model._n_pretrain_updates} of {model._n_pretrain_steps()} updates", flush=True)
+            done, planned = model.pretrain_progress
+            print(f"offline phase at {done} of {planned} updates", flush=True)
             pretrain_seconds = offline_phase(model, checkpoint, args, resumed_at, pretrain_seconds, dataset_seconds)
             train_seconds = pretrain_seconds
     else:

@@ -180,9 +180,9 @@ def test_offline_phase_split_over_calls_trains_as_one_call(small_dataset):
     split = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=small_dataset, **SPLIT_SETTINGS)
     for max_updates, done in ((2, 2), (3, 5)):
         split.pretrain(max_updates=max_updates)
-        assert split._n_pretrain_updates == done and not split.pretrained
+        assert split.pretrain_progress == (done, 6) and not split.pretrained
     split.pretrain()
-    assert split._n_pretrain_updates == 6 and split._pretrained and whole._pretrained
+    assert split.pretrain_progress == (6, 6) and split.pretrained and whole.pretrained
     assert th.equal(offline_parameters(split), offline_parameters(whole))
     assert split.pretrain() == {} and th.equal(offline_parameters(split), offline_parameters(whole))  # nothing left
     with pytest.raises(ValueError, match="max_updates must be >= 1 or None, got 0"):
@@ -195,7 +195,7 @@ def test_model_saved_mid_offline_phase_continues_it_after_loading(small_dataset,
     model.pretrain(max_updates=2)
     model.save(tmp_path / "partial.zip")
     loaded = DiffSubgoal.load(tmp_path / "partial.zip", env=make_env())
-    assert loaded._n_pretrain_updates == 2 and not loaded._pretrained
+    assert loaded.pretrain_progress == (2, 6) and not loaded.pretrained
     assert th.equal(offline_parameters(loaded), offline_parameters(model))
     calls = []
     original = loaded._subgoal_trainer.pretrain
@@ -212,7 +212,7 @@ def test_model_saved_mid_offline_phase_continues_it_after_loading(small_dataset,
     # raising pretrain_steps of a pretrained model trains it further, from where it stopped
     loaded.pretrain_steps = 8
     loaded.pretrain()
-    assert calls[-1] == (6, 2) and loaded._n_pretrain_updates == 8
+    assert calls[-1] == (6, 2) and loaded.pretrain_progress == (8, 8)
 
 
 def test_offline_phase_cut_short_without_its_data_is_refused(small_dataset, tmp_path):
@@ -245,6 +245,6 @@ def test_pretrained_flag_follows_the_count(small_dataset):
     assert model.pretrain() == {} and model.pretrained
     model.pretrain_steps = 8  # trained further in part: still a usable high level meanwhile
     model.pretrain(max_updates=1)
-    assert model.pretrained and model._n_pretrain_updates == 5
+    assert model.pretrained and model.pretrain_progress == (5, 8)
     untouched = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=small_dataset, **tiny(pretrain_steps=0))
     assert untouched.pretrain() == {} and not untouched.pretrained  # nothing trained: the env goal stays the subgoal

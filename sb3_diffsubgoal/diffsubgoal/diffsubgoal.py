@@ -431,9 +431,10 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         has_offline_data = False
         if not self._pretrained or self.online_subgoal_training:
             has_offline_data = self._load_offline_dataset()
-        if not self._pretrained and 0 < self._n_pretrain_updates < self._n_pretrain_steps() and not has_offline_data:
+        done, planned = self.pretrain_progress
+        if not self._pretrained and 0 < done < planned and not has_offline_data:
             raise ValueError(
-                f"the offline phase stopped at {self._n_pretrain_updates} of {self._n_pretrain_steps()} updates and the "
+                f"the offline phase stopped at {done} of {planned} updates and the "
                 "model has no offline dataset to finish it (an in-memory dataset is not saved with the model): pass it "
                 "again, DiffSubgoal.load(path, env, offline_dataset=...)"
             )
@@ -484,6 +485,11 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
     def pretrained(self) -> bool:
         """Whether the offline phase is complete (``learn`` will not pretrain again)."""
         return self._pretrained
+
+    @property
+    def pretrain_progress(self) -> tuple[int, int]:
+        """The offline phase's updates done and its updates in all (``pretrain_steps``, or the policy's if larger)."""
+        return self._n_pretrain_updates, self._n_pretrain_steps()
 
     def pretrain(self, progress_bar: bool = False, max_updates: int | None = None) -> dict[str, float]:
         """
