@@ -53,7 +53,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_diffsubgoal import GCSL, RIS, DiffSubgoal, ExPLORe
 from sb3_diffsubgoal.common.evaluation import evaluate_success
 from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
-from sb3_diffsubgoal.common.wrappers import make_goal_env
+from sb3_diffsubgoal.common.wrappers import TruncateWhenFlipped, make_goal_env
 from sb3_diffsubgoal.datasets import (
     ObservationDataset,
     cached_dataset_path,
@@ -106,11 +106,11 @@ def rnd_coef(args: argparse.Namespace) -> float:
 # Arguments that change what a run measures (the step budget aside): a checkpoint or result file of other values
 # measured something else
 MEASURED_ARGS = ("env", "algo", "seed", "eval_freq", "eval_episodes", "net_width", "net_depth", "batch_size",
-                 "learning_starts", "algo_kwargs", "goal_cell", "tag")  # fmt: skip
+                 "learning_starts", "algo_kwargs", "goal_cell", "truncate_when_flipped", "tag")  # fmt: skip
 DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal", "corrupt", "corrupt_kwargs")
 # What runs recorded before an argument existed did: the value it stands for
 SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_kwargs": "{}", "generator_version": 1,
-                                "goal_cell": None}  # fmt: skip
+                                "goal_cell": None, "truncate_when_flipped": False}  # fmt: skip
 
 
 def settings(args: argparse.Namespace) -> dict:
@@ -472,6 +472,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--corrupt-kwargs", default="{}", type=json_object, help="JSON dict of corrupt()'s options")
     parser.add_argument("--goal-cell", type=int, nargs=2, default=None, metavar=("ROW", "COL"),
                         help="mazes: train and evaluate on this one goal cell (default: the env's random goals)")  # fmt: skip
+    parser.add_argument("--truncate-when-flipped", action="store_true",
+                        help="AntMaze: end a training episode when the ant flips (not the evaluations')")  # fmt: skip
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --checkpoint-dir")
@@ -496,6 +498,7 @@ def main() -> None:
     # every algorithm sees the env as the data generator does (make_goal_env; AntMaze: 27-D observations)
     env_kwargs = goal_cell_kwargs(args)
     env = make_goal_env(args.env, ends_at_goal=True, **env_kwargs)
+    env = TruncateWhenFlipped(env) if args.truncate_when_flipped else env  # the training env only
     eval_env = Monitor(make_goal_env(args.env, ends_at_goal=True, **env_kwargs))
     run_name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}"
     checkpoint = Checkpoint(os.path.join(args.checkpoint_dir, run_name)) if args.checkpoint_dir else None

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from helpers import MICRO, tiny_sac
 from stable_baselines3 import SAC
+from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_diffsubgoal.common.wrappers import make_goal_env
+from sb3_diffsubgoal.common.wrappers import TruncateWhenFlipped, make_goal_env
 from sb3_diffsubgoal.datasets import DatasetError, generate_dataset
 from sb3_diffsubgoal.datasets.generators.ant_controller import (
     WEIGHTS_FILE,
@@ -72,6 +73,29 @@ def test_training_env_rewards_approach_and_terminates_flipped_ants():
             break
     assert truncated
     env.close()
+
+
+def test_flipped_ant_truncates_the_training_episode():
+    """A flip ends the episode as a truncation (bootstrapped through), the step it happens; an upright ant runs on."""
+    env = TruncateWhenFlipped(make_goal_env("AntMaze_UMaze-v5"))
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, terminated, truncated, info = env.step(np.zeros(8))
+        assert not terminated and not truncated and "flipped" not in info
+    ant = env.unwrapped.ant_env
+    qpos = ant.data.qpos.copy()
+    qpos[3:7] = [0.0, 1.0, 0.0, 0.0]  # 180 degrees about x
+    ant.set_state(qpos, ant.data.qvel.copy())
+    observation, _, terminated, truncated, info = env.step(np.zeros(8))
+    assert is_flipped(observation["observation"]) and truncated and not terminated and info["flipped"]
+    venv = DummyVecEnv([lambda: env])  # what SB3's off-policy algorithms see: a timeout, bootstrapped through
+    venv.reset()
+    ant.set_state(qpos, ant.data.qvel.copy())
+    *_, dones, infos = venv.step(np.zeros((1, 8)))
+    assert dones[0] and infos[0]["TimeLimit.truncated"] and infos[0]["flipped"]
+    venv.close()
+    with pytest.raises(ValueError, match="TruncateWhenFlipped watches an AntMaze ant; PointMaze_UMaze-v3 has none"):
+        TruncateWhenFlipped(make_goal_env("PointMaze_UMaze-v3"))
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 from sb3_diffsubgoal.datasets import dataset_env_kwargs
 from sb3_diffsubgoal.envs import register_robotics_envs
+from sb3_diffsubgoal.envs.ant_waypoint import is_flipped
 
 SUCCESS_KEYS = ("success", "goal_achieved")
 
@@ -43,6 +44,33 @@ class SuccessInfoWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def step(self, action):
         observation, reward, terminated, truncated, info = self.env.step(action)
         return observation, reward, terminated, truncated, copy_success_key(info)
+
+
+class TruncateWhenFlipped(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """
+    End an AntMaze episode at the step the ant lands on its back or side: ``truncated`` (not ``terminated``) and
+    ``info["flipped"] = True``. AntMaze ignores the ant's own unhealthy flag, so a flipped ant would otherwise spend the
+    rest of its episode (700-1000 steps) where it cannot move. Meant for training envs: a truncation is bootstrapped
+    through by SB3's off-policy algorithms (``TimeLimit.truncated``), so the values learned are those of the env
+    unwrapped and only the steps spent lying flipped are saved, for any algorithm. The data generators end their
+    episodes at a flip the same way (:func:`~sb3_diffsubgoal.envs.ant_waypoint.is_flipped`). Evaluate on the
+    env without it (a flipped ant fails its episode either way).
+
+    :param env: An AntMaze env (``gymnasium_robotics``' ``AntMaze_*``), its 27-D or 105-D observations
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        if not hasattr(env.unwrapped, "ant_env"):
+            name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
+            raise ValueError(f"TruncateWhenFlipped watches an AntMaze ant; {name} has none (no ant_env)")
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        if is_flipped(observation["observation"]):
+            truncated, info = True, {**info, "flipped": True}
+        return observation, reward, terminated, truncated, info
 
 
 class VecSuccessInfoWrapper(VecEnvWrapper):
