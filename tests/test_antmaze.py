@@ -76,26 +76,48 @@ def test_training_env_rewards_approach_and_terminates_flipped_ants():
 
 
 def test_flipped_ant_truncates_the_training_episode():
-    """A flip ends the episode as a truncation (bootstrapped through), the step it happens; an upright ant runs on."""
-    env = TruncateWhenFlipped(make_goal_env("AntMaze_UMaze-v5"))
+    """
+    An ant flipped for ``flipped_steps`` steps in a row ends the episode as a truncation (what SB3 bootstraps through);
+    an upright ant, or one that rights itself in time, runs on.
+    """
+    env = TruncateWhenFlipped(make_goal_env("AntMaze_UMaze-v5"), flipped_steps=3)
     env.reset(seed=0)
+    ant = env.unwrapped.ant_env
+
+    def turn(quaternion: list[float]) -> None:
+        qpos = ant.data.qpos.copy()
+        qpos[3:7] = quaternion
+        ant.set_state(qpos, np.zeros_like(ant.data.qvel))
+
+    def flip() -> None:
+        turn([0.0, 1.0, 0.0, 0.0])  # 180 degrees about x
+
     for _ in range(5):
         _, _, terminated, truncated, info = env.step(np.zeros(8))
         assert not terminated and not truncated and "flipped" not in info
-    ant = env.unwrapped.ant_env
-    qpos = ant.data.qpos.copy()
-    qpos[3:7] = [0.0, 1.0, 0.0, 0.0]  # 180 degrees about x
-    ant.set_state(qpos, ant.data.qvel.copy())
+    flip()
+    for _ in range(2):  # flipped, within its steps
+        observation, _, terminated, truncated, info = env.step(np.zeros(8))
+        assert is_flipped(observation["observation"]) and not truncated and "flipped" not in info
+    turn([1.0, 0.0, 0.0, 0.0])  # upright again: the count starts over
+    assert not env.step(np.zeros(8))[3]
+    flip()
+    for _ in range(2):
+        assert not env.step(np.zeros(8))[3]
     observation, _, terminated, truncated, info = env.step(np.zeros(8))
     assert is_flipped(observation["observation"]) and truncated and not terminated and info["flipped"]
+
     venv = DummyVecEnv([lambda: env])  # what SB3's off-policy algorithms see: a timeout, bootstrapped through
     venv.reset()
-    ant.set_state(qpos, ant.data.qvel.copy())
-    *_, dones, infos = venv.step(np.zeros((1, 8)))
+    flip()
+    for _ in range(3):
+        *_, dones, infos = venv.step(np.zeros((1, 8)))
     assert dones[0] and infos[0]["TimeLimit.truncated"] and infos[0]["flipped"]
     venv.close()
     with pytest.raises(ValueError, match="TruncateWhenFlipped watches an AntMaze ant; PointMaze_UMaze-v3 has none"):
         TruncateWhenFlipped(make_goal_env("PointMaze_UMaze-v3"))
+    with pytest.raises(ValueError, match="flipped_steps must be >= 1, got 0"):
+        TruncateWhenFlipped(make_goal_env("AntMaze_UMaze-v5"), flipped_steps=0)
 
 
 @pytest.fixture(scope="module")

@@ -48,27 +48,38 @@ class SuccessInfoWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
 class TruncateWhenFlipped(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
-    End an AntMaze episode at the step the ant lands on its back or side: ``truncated`` (not ``terminated``) and
-    ``info["flipped"] = True``. AntMaze ignores the ant's own unhealthy flag, so a flipped ant would otherwise spend the
-    rest of its episode (700-1000 steps) where it cannot move. Meant for training envs: a truncation is bootstrapped
-    through by SB3's off-policy algorithms (``TimeLimit.truncated``), so the values learned are those of the env
-    unwrapped and only the steps spent lying flipped are saved, for any algorithm. The data generators end their
-    episodes at a flip the same way (:func:`~sb3_diffsubgoal.envs.ant_waypoint.is_flipped`). Evaluate on the
-    env without it (a flipped ant fails its episode either way).
+    End an AntMaze episode once the ant has lain on its back or side for ``flipped_steps`` steps in a row:
+    ``truncated`` (not ``terminated``) and ``info["flipped"] = True``. AntMaze ignores the ant's own unhealthy flag, so
+    a flipped ant would otherwise spend the rest of its episode (700-1000 steps) where it cannot move. Meant for
+    training envs, for any SB3 algorithm: SB3's off-policy algorithms bootstrap through a truncation
+    (``TimeLimit.truncated``), and the ``flipped_steps`` kept before it let the critics learn what lying flipped is
+    worth from transitions between flipped states (with none, the value at a flip would only be extrapolated from
+    upright ones). The data generators end their episodes at a flip the same way
+    (:func:`~sb3_diffsubgoal.envs.ant_waypoint.is_flipped`). Evaluate on the env without it.
 
     :param env: An AntMaze env (``gymnasium_robotics``' ``AntMaze_*``), its 27-D or 105-D observations
+    :param flipped_steps: Steps in a row the ant lies flipped before the episode ends (>= 1; 1 ends it at the flip)
     """
 
-    def __init__(self, env: gym.Env) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self)
+    def __init__(self, env: gym.Env, flipped_steps: int = 25) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, flipped_steps=flipped_steps)
         gym.Wrapper.__init__(self, env)
         if not hasattr(env.unwrapped, "ant_env"):
             name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
             raise ValueError(f"TruncateWhenFlipped watches an AntMaze ant; {name} has none (no ant_env)")
+        if flipped_steps < 1:
+            raise ValueError(f"flipped_steps must be >= 1, got {flipped_steps}")
+        self.flipped_steps = flipped_steps
+        self._steps_flipped = 0
+
+    def reset(self, **kwargs):
+        self._steps_flipped = 0
+        return self.env.reset(**kwargs)
 
     def step(self, action):
         observation, reward, terminated, truncated, info = self.env.step(action)
-        if is_flipped(observation["observation"]):
+        self._steps_flipped = self._steps_flipped + 1 if is_flipped(observation["observation"]) else 0
+        if self._steps_flipped >= self.flipped_steps:
             truncated, info = True, {**info, "flipped": True}
         return observation, reward, terminated, truncated, info
 
