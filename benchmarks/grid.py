@@ -87,8 +87,9 @@ ENV_SETTINGS = {
     "PointMaze_Ultra-v3": "--steps 50000 --eval-freq 10000 --dataset-steps 300000 --pretrain-steps 40000 --subgoal-steps 50",
     # AntMaze, FetchPickAndPlace and the kitchen at hyperparams/diffsubgoal.yml's data, pretraining and budgets
     # (FetchPickAndPlace's cut from 1M to 200k): ~40 ms an online step here, so 100k steps are about 70 min of a core;
-    # a cell resumes from its checkpoints, across sessions. AntMaze's training episodes end when the ant flips, for every
-    # algorithm (without it, DiffSubgoal's seed-0 UMaze ant lay flipped through 3 of 4 evaluation episodes at 75k steps)
+    # a cell resumes from its checkpoints, across sessions. AntMaze's training episodes end after 25 steps of a flipped
+    # ant, for every algorithm (without it, DiffSubgoal's seed-0 UMaze ant lay flipped through 3 of 4 evaluation
+    # episodes at 75k steps; checkpoints of cells run without it are refused by --resume: move them aside)
     "AntMaze_UMaze-v5": "--steps 300000 --eval-freq 25000 --dataset-steps 1000000 --pretrain-steps 20000 --subgoal-steps 25 "
     "--truncate-when-flipped",
     "AntMaze_Medium-v5": "--steps 500000 --eval-freq 50000 --dataset-steps 1000000 --pretrain-steps 20000 --subgoal-steps 25 "

@@ -473,7 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--goal-cell", type=int, nargs=2, default=None, metavar=("ROW", "COL"),
                         help="mazes: train and evaluate on this one goal cell (default: the env's random goals)")  # fmt: skip
     parser.add_argument("--truncate-when-flipped", action="store_true",
-                        help="AntMaze: end a training episode when the ant flips (not the evaluations')")  # fmt: skip
+                        help="AntMaze: end training episodes after 25 flipped steps (TruncateWhenFlipped)")  # fmt: skip
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --checkpoint-dir")

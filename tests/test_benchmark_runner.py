@@ -109,6 +109,7 @@ def test_train_killed_within_the_offline_phase_resumes_within_it(tmp_path: Path)
     command += ["--steps", "400", "--dataset-steps", "2000", "--pretrain-steps", "3000", "--pretrain-checkpoint-freq", "500"]
     command += ["--out-dir", str(tmp_path), "--checkpoint-dir", str(tmp_path / "checkpoints"), "--resume"]
     checkpoint = tmp_path / "checkpoints" / "PointMaze_UMaze-v3_diffsubgoal_seed0"
+    assert not list(tmp_path.glob("datasets/*.npz"))  # the first run generates its dataset: dataset_seconds times it
     first = subprocess.Popen(command, env=_environment(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         _wait_for(lambda: (checkpoint / "state.json").exists(), 300, "the first offline-phase checkpoint")

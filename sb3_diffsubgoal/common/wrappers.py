@@ -54,8 +54,8 @@ class TruncateWhenFlipped(gym.Wrapper, gym.utils.RecordConstructorArgs):
     training envs, for any SB3 algorithm: SB3's off-policy algorithms bootstrap through a truncation
     (``TimeLimit.truncated``), and the ``flipped_steps`` kept before it let the critics learn what lying flipped is
     worth from transitions between flipped states (with none, the value at a flip would only be extrapolated from
-    upright ones). The data generators end their episodes at a flip the same way
-    (:func:`~sb3_diffsubgoal.envs.ant_waypoint.is_flipped`). Evaluate on the env without it.
+    upright ones). (The data generators, which learn nothing online, end theirs at the first flipped step,
+    :func:`~sb3_diffsubgoal.envs.ant_waypoint.is_flipped`.) Evaluate on the env without it.
 
     :param env: An AntMaze env (``gymnasium_robotics``' ``AntMaze_*``), its 27-D or 105-D observations
     :param flipped_steps: Steps in a row the ant lies flipped before the episode ends (>= 1; 1 ends it at the flip)
