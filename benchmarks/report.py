@@ -637,6 +637,25 @@ def table_subgoal_oracle(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def table_ant_flips(results: list[dict]) -> str:
+    """One row per ``benchmarks/ant_flips.py`` file: how often the model's ant flipped in its evaluation episodes."""
+    lines = [
+        "| model | algorithm | env | seed | online steps | episodes | success | episodes with a flip | flipped at the end |"
+        " median first flip (step) | steps flipped | median metres from start | provenance |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for result in results:
+        first_flip, algo = result["median_first_flip_step"], result["model_algo"]
+        lines.append(
+            f"| `{'/'.join(Path(result['args']['model']).parts[-2:])}` | {LABELS.get(algo, algo)}"
+            f" | {result['env']} | {result['seed']} | {result['model_steps']:,} | {len(result['episodes'])} |"
+            f" {result['success_rate']:.2f} | {result['episodes_with_a_flip']:.2f} | {result['episodes_flipped_at_end']:.2f} |"
+            f" {'none' if first_flip is None else f'{first_flip:.0f}'} | {result['share_of_steps_flipped']:.2f} |"
+            f" {result['median_metres_from_start']:.1f} | {provenance_cell(result.get('provenance'))} |"
+        )
+    return "\n".join(lines)
+
+
 # section name: (result file glob, renderer) for results that are not training runs
 OTHER_SECTIONS = {
     "timing": ("timing_*.json", table_timing),
@@ -657,6 +676,8 @@ OTHER_TABLES = {
     "subgoal_oracle_ultra_pretrain_more": ("pointmaze_ultra_pretrain_more*/subgoal_oracle_*.json", table_subgoal_oracle),
     # the high level of the k-ablation's trained cells (files named subgoal_validity_k<k, 3 digits>_seed<seed>.json)
     "subgoal_validity_k": ("ablations_medium/subgoal_validity_*.json", table_subgoal_validity),
+    # how often AntMaze agents' ants flip in their evaluation episodes (benchmarks/ant_flips.py on cell checkpoints)
+    "ant_flips": ("antmaze*/ant_flips_*.json", table_ant_flips),
 }
 
 

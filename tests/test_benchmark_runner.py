@@ -456,3 +456,34 @@ def test_pretrain_more_trains_the_high_level_further_and_keeps_the_low_level(tmp
     monkeypatch.setattr(sys, "argv", ["pretrain_more.py", *arguments.split(), *overridden[:-1], '{"awr_temperatur": 2.0}'])
     with pytest.raises(ValueError, match=r"awr_temperatur.*not settings saved with"):
         pretrain_more.main()
+
+
+def test_ant_flips_counts_a_flipped_ant() -> None:
+    """``ant_flips``: an ant turned onto its back at the first step and left there is flipped for the whole episode."""
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+
+    ant_flips = import_benchmark_script("ant_flips")
+    env = make_goal_env("AntMaze_UMaze-v5", ends_at_goal=True, max_episode_steps=8)
+
+    class FlipsTheAnt:  # the model's place: turns the ant over once, then stands still
+        def predict(self, observation, state=None, episode_start=None, deterministic=False):
+            if episode_start[0]:
+                ant = env.unwrapped.ant_env
+                qpos = ant.data.qpos.copy()
+                qpos[3:7] = [0.0, 1.0, 0.0, 0.0]  # 180 degrees about x
+                ant.set_state(qpos, np.zeros_like(ant.data.qvel))
+            return np.zeros(8), state
+
+    class StandsStill:
+        def predict(self, observation, state=None, episode_start=None, deterministic=False):
+            return np.zeros(8), state
+
+    env.reset(seed=0)
+    flipped = ant_flips.run_episode(FlipsTheAnt(), env)
+    assert flipped["steps"] == 8 and flipped["first_flip"] == 1 and flipped["share_flipped"] == 1.0
+    assert flipped["flipped_at_end"] and not flipped["success"]
+    upright = ant_flips.run_episode(StandsStill(), env)
+    assert upright["first_flip"] is None and upright["share_flipped"] == 0.0 and upright["metres_from_start"] < 0.5
+    summary = ant_flips.summarise([flipped, upright])
+    assert summary["episodes_with_a_flip"] == 0.5 and summary["median_first_flip_step"] == 1.0
+    assert summary["share_of_steps_flipped"] == 0.5 and summary["success_rate"] == 0.0

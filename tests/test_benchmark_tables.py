@@ -294,3 +294,17 @@ def test_the_oracle_table_spans_runs_with_and_without_oracles():
         assert "| learned | env_goal | oracle_1_cells |" in header
         (row_60k,) = [row for row in rows if "| 60000 |" in row]
         assert "| 0.40 | 0.26 | n/a |" in row_60k
+
+
+def test_the_ant_flips_table_reads_ant_flips_files():
+    """``ant_flips.py``'s files: a row per model; a model whose ant never flipped says so; not read as training runs."""
+    common = {"env": "AntMaze_UMaze-v5", "model_algo": "diffsubgoal", "seed": 0, "model_steps": 75_000, "episodes": [{}] * 50}
+    common["args"] = {"model": "/runs/checkpoints/AntMaze_UMaze-v5_diffsubgoal_seed0/model.zip"}
+    shares = {"success_rate": 0.0, "episodes_flipped_at_end": 0.72, "share_of_steps_flipped": 0.65}
+    shares["median_metres_from_start"] = 1.6
+    flips = {**common, **shares, "episodes_with_a_flip": 0.74, "median_first_flip_step": 60.0}
+    never = {**common, **shares, "episodes_with_a_flip": 0.0, "median_first_flip_step": None}
+    never.update(episodes_flipped_at_end=0.0, share_of_steps_flipped=0.0)
+    _, _, row, row_never = report.table_ant_flips([flips, never]).splitlines()
+    assert "| DiffSubgoal | AntMaze_UMaze-v5 | 0 | 75,000 | 50 | 0.00 | 0.74 | 0.72 | 60 | 0.65 | 1.6 |" in row
+    assert "| 0.00 | 0.00 | 0.00 | none | 0.00 |" in row_never

@@ -1,0 +1,93 @@
+"""
+How often a trained agent's ant flips in AntMaze, and what that costs its evaluation episodes. AntMaze never ends an
+episode when the ant lands on its back or side, so a flipped ant lies there until the time limit. The model (any of
+``benchmarks/train.py``'s SB3 algorithms, e.g. a cell's checkpoint) runs the episodes of that cell's evaluations (one
+reset with ``10_000 + seed``, then unseeded resets) deterministically; per episode: success, whether and when the ant
+flipped, the share of its steps spent flipped, and how far the torso got from its start.
+
+    python benchmarks/ant_flips.py --model <results>/checkpoints/AntMaze_UMaze-v5_diffsubgoal_seed0/model.zip \
+        --env AntMaze_UMaze-v5 --seed 0 --output <results>/ant_flips_AntMaze_UMaze-v5_diffsubgoal_seed0.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+import torch as th
+from provenance import add_provenance_argument, provenance, write_json
+from stable_baselines3 import SAC
+from train import ALGORITHM_CLASSES, ALGORITHMS, D3RLPY_ALGORITHMS
+
+from sb3_diffsubgoal.common.wrappers import make_goal_env
+from sb3_diffsubgoal.envs.ant_waypoint import is_flipped
+
+
+def run_episode(model, env) -> dict:
+    """One deterministic episode from the env's next (unseeded) reset: its success and the ant's flips."""
+    observation, _ = env.reset()
+    start_xy = observation["achieved_goal"].copy()
+    state, episode_start, flipped, info, done = None, np.ones(1, dtype=bool), [], {}, False
+    while not done:
+        action, state = model.predict(observation, state=state, episode_start=episode_start, deterministic=True)
+        observation, _, terminated, truncated, info = env.step(action)
+        flipped.append(bool(is_flipped(observation["observation"])))
+        done, episode_start = terminated or truncated, np.zeros(1, dtype=bool)
+    return {
+        "success": bool(info["is_success"]),
+        "steps": len(flipped),
+        "first_flip": flipped.index(True) + 1 if any(flipped) else None,
+        "share_flipped": float(np.mean(flipped)),
+        "flipped_at_end": flipped[-1],
+        "metres_from_start": float(np.linalg.norm(observation["achieved_goal"] - start_xy)),
+    }
+
+
+def summarise(episodes: list[dict]) -> dict:
+    first_flips = [episode["first_flip"] for episode in episodes if episode["first_flip"] is not None]
+    return {
+        "success_rate": float(np.mean([episode["success"] for episode in episodes])),
+        "episodes_with_a_flip": len(first_flips) / len(episodes),
+        "episodes_flipped_at_end": float(np.mean([episode["flipped_at_end"] for episode in episodes])),
+        "median_first_flip_step": float(np.median(first_flips)) if first_flips else None,
+        "share_of_steps_flipped": float(np.mean([episode["share_flipped"] for episode in episodes])),
+        "median_metres_from_start": float(np.median([episode["metres_from_start"] for episode in episodes])),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", required=True, help="a trained model zip")
+    sb3_models = [algo for algo in ALGORITHMS if algo not in D3RLPY_ALGORITHMS]
+    parser.add_argument("--algo", default="diffsubgoal", choices=sb3_models, help="its train.py algorithm")
+    parser.add_argument("--env", required=True, help="an AntMaze env id")
+    parser.add_argument("--seed", type=int, default=0, help="the cell's seed: episodes are reset from 10_000 + seed")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--output", required=True)
+    add_provenance_argument(parser)
+    args = parser.parse_args()
+    if not args.env.startswith("AntMaze"):
+        parser.error(f"--env must be an AntMaze env (an ant that can flip), got {args.env}")
+    th.set_num_threads(1)
+    run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
+    env = make_goal_env(args.env, ends_at_goal=True)  # as benchmarks/train.py's evaluation env
+    model = ALGORITHM_CLASSES.get(args.algo, SAC).load(args.model, device="cpu")
+    env.reset(seed=10_000 + args.seed)
+    episodes = [run_episode(model, env) for _ in range(args.episodes)]
+    result = {
+        "env": args.env,
+        "model_algo": args.algo,  # (not "algo": report.py reads files with "algo" and "env" as training runs)
+        "seed": args.seed,
+        "model_steps": int(model.num_timesteps),
+        **summarise(episodes),
+        "episodes": episodes,
+        "args": vars(args),
+        "provenance": run_provenance,
+    }
+    print({key: value for key, value in result.items() if key not in ("episodes", "args", "provenance")})
+    write_json(args.output, result)
+
+
+if __name__ == "__main__":
+    main()
