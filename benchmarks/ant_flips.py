@@ -3,7 +3,9 @@ How often a trained agent's ant flips in AntMaze, and what that costs its evalua
 episode when the ant lands on its back or side, so a flipped ant lies there until the time limit. The model (any of
 ``benchmarks/train.py``'s SB3 algorithms, e.g. a cell's checkpoint) runs the episodes of that cell's evaluations (one
 reset with ``10_000 + seed``, then unseeded resets) deterministically; per episode: success, whether and when the ant
-flipped, the share of its steps spent flipped, and how far the torso got from its start.
+flipped, the share of its steps spent flipped, the mean action magnitude, and how far the torso got from its start.
+With ``--replay-buffer`` (the checkpoint's), also the share of the online training steps that ended with the ant
+flipped.
 
     python benchmarks/ant_flips.py --model <results>/checkpoints/AntMaze_UMaze-v5_diffsubgoal_seed0/model.zip \
         --env AntMaze_UMaze-v5 --seed 0 --output <results>/ant_flips_AntMaze_UMaze-v5_diffsubgoal_seed0.json
@@ -18,6 +20,7 @@ import numpy as np
 import torch as th
 from provenance import add_provenance_argument, provenance, write_json
 from stable_baselines3 import SAC
+from stable_baselines3.common.save_util import load_from_pkl
 from train import ALGORITHM_CLASSES, ALGORITHMS, D3RLPY_ALGORITHMS
 
 from sb3_diffsubgoal.common.wrappers import make_goal_env
@@ -28,9 +31,10 @@ def run_episode(model, env) -> dict:
     """One deterministic episode from the env's next (unseeded) reset: its success and the ant's flips."""
     observation, _ = env.reset()
     start_xy = observation["achieved_goal"].copy()
-    state, episode_start, flipped, info, done = None, np.ones(1, dtype=bool), [], {}, False
+    state, episode_start, flipped, magnitudes, info, done = None, np.ones(1, dtype=bool), [], [], {}, False
     while not done:
         action, state = model.predict(observation, state=state, episode_start=episode_start, deterministic=True)
+        magnitudes.append(float(np.abs(action).mean()))
         observation, _, terminated, truncated, info = env.step(action)
         flipped.append(bool(is_flipped(observation["observation"])))
         done, episode_start = terminated or truncated, np.zeros(1, dtype=bool)
@@ -40,6 +44,7 @@ def run_episode(model, env) -> dict:
         "first_flip": flipped.index(True) + 1 if any(flipped) else None,
         "share_flipped": float(np.mean(flipped)),
         "flipped_at_end": flipped[-1],
+        "mean_abs_action": float(np.mean(magnitudes)),
         "metres_from_start": float(np.linalg.norm(observation["achieved_goal"] - start_xy)),
     }
 
@@ -52,8 +57,26 @@ def summarise(episodes: list[dict]) -> dict:
         "episodes_flipped_at_end": float(np.mean([episode["flipped_at_end"] for episode in episodes])),
         "median_first_flip_step": float(np.median(first_flips)) if first_flips else None,
         "share_of_steps_flipped": float(np.mean([episode["share_flipped"] for episode in episodes])),
+        "mean_abs_action": float(np.mean([episode["mean_abs_action"] for episode in episodes])),
         "median_metres_from_start": float(np.median([episode["metres_from_start"] for episode in episodes])),
     }
+
+
+def entropy_coefficient(model) -> float | None:
+    """SAC's entropy coefficient (learned or fixed); None for algorithms without one."""
+    if getattr(model, "log_ent_coef", None) is not None:
+        return float(th.exp(model.log_ent_coef.detach()).item())
+    fixed = getattr(model, "ent_coef_tensor", None)
+    return None if fixed is None else float(fixed.item())
+
+
+def training_steps_flipped(path: str) -> dict:
+    """The online transitions of a saved (HER) replay buffer: how many, and the share whose next state is flipped."""
+    buffer = load_from_pkl(path)
+    n_rows = buffer.buffer_size if buffer.full else buffer.pos
+    next_observations = buffer.next_observations["observation"][:n_rows]
+    flipped = is_flipped(next_observations.reshape(-1, next_observations.shape[-1]))
+    return {"online_transitions": int(flipped.size), "share_flipped": float(flipped.mean())}
 
 
 def main() -> None:
@@ -64,6 +87,7 @@ def main() -> None:
     parser.add_argument("--env", required=True, help="an AntMaze env id")
     parser.add_argument("--seed", type=int, default=0, help="the cell's seed: episodes are reset from 10_000 + seed")
     parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--replay-buffer", default=None, help="the model's saved replay buffer (its training steps)")
     parser.add_argument("--output", required=True)
     add_provenance_argument(parser)
     args = parser.parse_args()
@@ -81,6 +105,8 @@ def main() -> None:
         "seed": args.seed,
         "model_steps": int(model.num_timesteps),
         **summarise(episodes),
+        "entropy_coefficient": entropy_coefficient(model),
+        "training_steps": training_steps_flipped(args.replay_buffer) if args.replay_buffer else None,
         "episodes": episodes,
         "args": vars(args),
         "provenance": run_provenance,

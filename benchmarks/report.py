@@ -641,17 +641,22 @@ def table_ant_flips(results: list[dict]) -> str:
     """One row per ``benchmarks/ant_flips.py`` file: how often the model's ant flipped in its evaluation episodes."""
     lines = [
         "| model | algorithm | env | seed | online steps | episodes | success | episodes with a flip | flipped at the end |"
-        " median first flip (step) | steps flipped | median metres from start | provenance |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        " median first flip (step) | steps flipped | mean \\|action\\| | median metres from start |"
+        " training steps ending flipped | provenance |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for result in results:
-        first_flip, algo = result["median_first_flip_step"], result["model_algo"]
+        first_flip, algo, training = result["median_first_flip_step"], result["model_algo"], result.get("training_steps")
+        trained = (
+            "not measured" if training is None else f"{training['share_flipped']:.2f} of {training['online_transitions']:,}"
+        )
         lines.append(
             f"| `{'/'.join(Path(result['args']['model']).parts[-2:])}` | {LABELS.get(algo, algo)}"
             f" | {result['env']} | {result['seed']} | {result['model_steps']:,} | {len(result['episodes'])} |"
             f" {result['success_rate']:.2f} | {result['episodes_with_a_flip']:.2f} | {result['episodes_flipped_at_end']:.2f} |"
             f" {'none' if first_flip is None else f'{first_flip:.0f}'} | {result['share_of_steps_flipped']:.2f} |"
-            f" {result['median_metres_from_start']:.1f} | {provenance_cell(result.get('provenance'))} |"
+            f" {result['mean_abs_action']:.2f} | {result['median_metres_from_start']:.1f} | {trained} |"
+            f" {provenance_cell(result.get('provenance'))} |"
         )
     return "\n".join(lines)
 

@@ -301,10 +301,15 @@ def test_the_ant_flips_table_reads_ant_flips_files():
     common = {"env": "AntMaze_UMaze-v5", "model_algo": "diffsubgoal", "seed": 0, "model_steps": 75_000, "episodes": [{}] * 50}
     common["args"] = {"model": "/runs/checkpoints/AntMaze_UMaze-v5_diffsubgoal_seed0/model.zip"}
     shares = {"success_rate": 0.0, "episodes_flipped_at_end": 0.72, "share_of_steps_flipped": 0.65}
-    shares["median_metres_from_start"] = 1.6
+    shares.update(
+        median_metres_from_start=1.6, mean_abs_action=0.8, training_steps={"share_flipped": 0.5, "online_transitions": 75_000}
+    )
     flips = {**common, **shares, "episodes_with_a_flip": 0.74, "median_first_flip_step": 60.0}
     never = {**common, **shares, "episodes_with_a_flip": 0.0, "median_first_flip_step": None}
-    never.update(episodes_flipped_at_end=0.0, share_of_steps_flipped=0.0)
+    never.update(episodes_flipped_at_end=0.0, share_of_steps_flipped=0.0, training_steps=None)
     _, _, row, row_never = report.table_ant_flips([flips, never]).splitlines()
-    assert "| DiffSubgoal | AntMaze_UMaze-v5 | 0 | 75,000 | 50 | 0.00 | 0.74 | 0.72 | 60 | 0.65 | 1.6 |" in row
-    assert "| 0.00 | 0.00 | 0.00 | none | 0.00 |" in row_never
+    assert (
+        "| DiffSubgoal | AntMaze_UMaze-v5 | 0 | 75,000 | 50 | 0.00 | 0.74 | 0.72 | 60 | 0.65 | 0.80 | 1.6 | 0.50 of 75,000 |"
+        in row
+    )
+    assert "| 0.00 | 0.00 | 0.00 | none | 0.00 | 0.80 | 1.6 | not measured |" in row_never
