@@ -681,6 +681,8 @@ OTHER_TABLES = {
     "subgoal_oracle_ultra_pretrain_more": ("pointmaze_ultra_pretrain_more*/subgoal_oracle_*.json", table_subgoal_oracle),
     # the high level of the k-ablation's trained cells (files named subgoal_validity_k<k, 3 digits>_seed<seed>.json)
     "subgoal_validity_k": ("ablations_medium/subgoal_validity_*.json", table_subgoal_validity),
+    # the high level of the AntMaze cells (benchmarks/subgoal_validity.py on their checkpoints)
+    "subgoal_validity_antmaze": ("antmaze*/subgoal_validity_*.json", table_subgoal_validity),
     # how often AntMaze agents' ants flip in their evaluation episodes (benchmarks/ant_flips.py on cell checkpoints)
     "ant_flips": ("antmaze*/ant_flips_*.json", table_ant_flips),
 }
