@@ -651,7 +651,7 @@ def table_ant_flips(results: list[dict]) -> str:
             "not measured" if training is None else f"{training['share_flipped']:.2f} of {training['online_transitions']:,}"
         )
         lines.append(
-            f"| `{'/'.join(Path(result['args']['model']).parts[-2:])}` | {LABELS.get(algo, algo)}"
+            f"| `{'/'.join(Path(result['args']['model']).parts[-3:])}` | {LABELS.get(algo, algo)}"
             f" | {result['env']} | {result['seed']} | {result['model_steps']:,} | {len(result['episodes'])} |"
             f" {result['success_rate']:.2f} | {result['episodes_with_a_flip']:.2f} | {result['episodes_flipped_at_end']:.2f} |"
             f" {'none' if first_flip is None else f'{first_flip:.0f}'} | {result['share_of_steps_flipped']:.2f} |"
