@@ -320,6 +320,19 @@ def pretrained_model(args: argparse.Namespace, env) -> DiffSubgoal:
     return model
 
 
+def run_timings(
+    args: argparse.Namespace, pretrain_seconds: float, train_seconds: float, dataset_seconds: float | None, resumed_at: list
+) -> dict:
+    """What a checkpoint keeps beside the curve: the run's timings, the steps it was resumed at, and its settings."""
+    return {
+        "pretrain_seconds": pretrain_seconds,
+        "train_seconds": train_seconds,
+        "dataset_seconds": dataset_seconds,
+        "resumed_at": resumed_at,
+        "settings": settings(args),
+    }
+
+
 def offline_phase(
     model,
     checkpoint: Checkpoint | None,
@@ -342,9 +355,7 @@ def offline_phase(
             start = time.perf_counter()
             model.pretrain(max_updates=args.pretrain_checkpoint_freq)
             seconds += time.perf_counter() - start  # the checkpoints are not counted, as in the online phase
-            timings = {"pretrain_seconds": seconds, "train_seconds": seconds, "dataset_seconds": dataset_seconds}
-            timings["resumed_at"] = resumed_at
-            checkpoint.save(model, [], {**timings, "settings": settings(args)})
+            checkpoint.save(model, [], run_timings(args, seconds, seconds, dataset_seconds, resumed_at))
     start = time.perf_counter()
     model.learn(0)  # DiffSubgoal: the offline phase (what is left of it) happens here; SAC: nothing
     return seconds + time.perf_counter() - start
@@ -549,15 +560,8 @@ def main() -> None:
         success_rate = evaluate_success(model, eval_env, args.eval_episodes)
         curve.append({"steps": done_steps, "success_rate": success_rate, "train_seconds": train_seconds})
         print(json.dumps({"algo": args.algo, "env": args.env, "seed": args.seed, **curve[-1]}), flush=True)
-        timings = {
-            "pretrain_seconds": pretrain_seconds,
-            "train_seconds": train_seconds,
-            "dataset_seconds": dataset_seconds,
-            "resumed_at": resumed_at,
-            "settings": settings(args),
-        }
         if checkpoint is not None:
-            checkpoint.save(model, curve, timings, rnd)
+            checkpoint.save(model, curve, run_timings(args, pretrain_seconds, train_seconds, dataset_seconds, resumed_at), rnd)
 
     result = {
         "algo": args.algo,
