@@ -21,9 +21,8 @@ import torch as th
 from provenance import add_provenance_argument, provenance, write_json
 from stable_baselines3 import SAC
 from stable_baselines3.common.save_util import load_from_pkl
-from train import ALGORITHM_CLASSES, ALGORITHMS, D3RLPY_ALGORITHMS
+from train import ALGORITHM_CLASSES, ALGORITHMS, D3RLPY_ALGORITHMS, evaluation_env
 
-from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.envs.ant_waypoint import is_flipped
 
 
@@ -87,15 +86,17 @@ def main() -> None:
     parser.add_argument("--env", required=True, help="an AntMaze env id")
     parser.add_argument("--seed", type=int, default=0, help="the cell's seed: episodes are reset from 10_000 + seed")
     parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--action-scale", type=float, default=1.0, help="the cell's --action-scale (ScaleAction)")
     parser.add_argument("--replay-buffer", default=None, help="the model's saved replay buffer (its training steps)")
     parser.add_argument("--output", required=True)
     add_provenance_argument(parser)
+    parser.set_defaults(goal_cell=None)  # the cells' random goals
     args = parser.parse_args()
     if not args.env.startswith("AntMaze"):
         parser.error(f"--env must be an AntMaze env (an ant that can flip), got {args.env}")
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
-    env = make_goal_env(args.env, ends_at_goal=True)  # as benchmarks/train.py's evaluation env
+    env = evaluation_env(args)  # benchmarks/train.py's evaluation env
     model = ALGORITHM_CLASSES.get(args.algo, SAC).load(args.model, device="cpu")
     env.reset(seed=10_000 + args.seed)
     episodes = [run_episode(model, env) for _ in range(args.episodes)]
@@ -103,6 +104,7 @@ def main() -> None:
         "env": args.env,
         "model_algo": args.algo,  # (not "algo": report.py reads files with "algo" and "env" as training runs)
         "seed": args.seed,
+        "action_scale": args.action_scale,
         "model_steps": int(model.num_timesteps),
         **summarise(episodes),
         "entropy_coefficient": entropy_coefficient(model),

@@ -640,10 +640,10 @@ def table_subgoal_oracle(results: list[dict]) -> str:
 def table_ant_flips(results: list[dict]) -> str:
     """One row per ``benchmarks/ant_flips.py`` file: how often the model's ant flipped in its evaluation episodes."""
     lines = [
-        "| model | algorithm | env | seed | online steps | episodes | success | episodes with a flip | flipped at the end |"
-        " median first flip (step) | steps flipped | mean \\|action\\| | median metres from start |"
-        " training steps ending flipped | provenance |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| model | algorithm | env | seed | action scale | online steps | episodes | success | episodes with a flip |"
+        " flipped at the end | median first flip (step) | steps flipped | mean \\|action\\| (agent's) |"
+        " median metres from start | training steps ending flipped | provenance |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for result in results:
         first_flip, algo, training = result["median_first_flip_step"], result["model_algo"], result.get("training_steps")
@@ -652,7 +652,8 @@ def table_ant_flips(results: list[dict]) -> str:
         )
         lines.append(
             f"| `{'/'.join(Path(result['args']['model']).parts[-3:])}` | {LABELS.get(algo, algo)}"
-            f" | {result['env']} | {result['seed']} | {result['model_steps']:,} | {len(result['episodes'])} |"
+            f" | {result['env']} | {result['seed']} | {result.get('action_scale', 1.0):g} | {result['model_steps']:,}"
+            f" | {len(result['episodes'])} |"
             f" {result['success_rate']:.2f} | {result['episodes_with_a_flip']:.2f} | {result['episodes_flipped_at_end']:.2f} |"
             f" {'none' if first_flip is None else f'{first_flip:.0f}'} | {result['share_of_steps_flipped']:.2f} |"
             f" {result['mean_abs_action']:.2f} | {result['median_metres_from_start']:.1f} | {trained} |"

@@ -43,6 +43,7 @@ import sys
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from provenance import add_provenance_argument, provenance, write_json
@@ -53,7 +54,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_diffsubgoal import GCSL, RIS, DiffSubgoal, ExPLORe
 from sb3_diffsubgoal.common.evaluation import evaluate_success
 from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
-from sb3_diffsubgoal.common.wrappers import TruncateWhenFlipped, make_goal_env
+from sb3_diffsubgoal.common.wrappers import ScaleAction, TruncateWhenFlipped, make_goal_env
 from sb3_diffsubgoal.datasets import (
     ObservationDataset,
     cached_dataset_path,
@@ -106,11 +107,11 @@ def rnd_coef(args: argparse.Namespace) -> float:
 # Arguments that change what a run measures (the step budget aside): a checkpoint or result file of other values
 # measured something else
 MEASURED_ARGS = ("env", "algo", "seed", "eval_freq", "eval_episodes", "net_width", "net_depth", "batch_size",
-                 "learning_starts", "algo_kwargs", "goal_cell", "truncate_when_flipped", "tag")  # fmt: skip
+                 "learning_starts", "algo_kwargs", "goal_cell", "truncate_when_flipped", "action_scale", "tag")  # fmt: skip
 DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal", "corrupt", "corrupt_kwargs")
 # What runs recorded before an argument existed did: the value it stands for
 SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_kwargs": "{}", "generator_version": 1,
-                                "goal_cell": None, "truncate_when_flipped": False}  # fmt: skip
+                                "goal_cell": None, "truncate_when_flipped": False, "action_scale": 1.0}  # fmt: skip
 
 
 def settings(args: argparse.Namespace) -> dict:
@@ -123,6 +124,14 @@ def settings(args: argparse.Namespace) -> dict:
     if uses_data:  # data of another generator version are other data (e.g. AntMaze v2: fewer flips)
         values["generator_version"] = find_generator(args.env).version
     return {**values, "rnd_coef": rnd_coef(args)}
+
+
+def evaluation_env(args: argparse.Namespace) -> gym.Env:
+    """The env a run evaluates on, and trains on before the training env's own wrappers: every algorithm sees it as
+    the data generator does (``make_goal_env``; AntMaze: 27-D observations), with ``--goal-cell`` and
+    ``--action-scale`` applied."""
+    env = make_goal_env(args.env, ends_at_goal=True, **goal_cell_kwargs(args))
+    return ScaleAction(env, args.action_scale) if args.action_scale != 1.0 else env
 
 
 def training_env(args: argparse.Namespace, env):
@@ -485,6 +494,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="mazes: train and evaluate on this one goal cell (default: the env's random goals)")  # fmt: skip
     parser.add_argument("--truncate-when-flipped", action="store_true",
                         help="AntMaze: end training episodes after 25 flipped steps (TruncateWhenFlipped)")  # fmt: skip
+    parser.add_argument("--action-scale", type=float, default=1.0,
+                        help="factor in (0, 1] on the agent's actions, training and evaluation (ScaleAction)")  # fmt: skip
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --checkpoint-dir")
@@ -501,16 +512,17 @@ def main() -> None:
     if args.algo == "diffsubgoal" and args.pretrained_dir and (args.corrupt or args.algo_kwargs != "{}"):
         sys.exit("--pretrained-dir: a saved offline phase is reused by env, seed, data and sizes only, so it cannot be "
                  "combined with --corrupt or --algo-kwargs (run without --pretrained-dir)")  # fmt: skip
+    if args.action_scale != 1.0 and (args.algo == "explore" or args.algo in D3RLPY_ALGORITHMS):
+        sys.exit(f"--action-scale: {args.algo} learns from the prior data's actions, which are the env's own, not the "
+                 "scaled agent's (run it without --action-scale)")  # fmt: skip
     die_with_parent()
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)  # before the run: the code that runs
     os.makedirs(args.out_dir, exist_ok=True)
 
-    # every algorithm sees the env as the data generator does (make_goal_env; AntMaze: 27-D observations)
-    env_kwargs = goal_cell_kwargs(args)
-    env = make_goal_env(args.env, ends_at_goal=True, **env_kwargs)
+    env = evaluation_env(args)
     env = TruncateWhenFlipped(env) if args.truncate_when_flipped else env  # the training env only
-    eval_env = Monitor(make_goal_env(args.env, ends_at_goal=True, **env_kwargs))
+    eval_env = Monitor(evaluation_env(args))
     run_name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}"
     checkpoint = Checkpoint(os.path.join(args.checkpoint_dir, run_name)) if args.checkpoint_dir else None
 

@@ -2,11 +2,12 @@
 
 import numpy as np
 import pytest
+from gymnasium.wrappers import RescaleAction
 from helpers import MICRO, tiny_sac
 from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_diffsubgoal.common.wrappers import TruncateWhenFlipped, make_goal_env
+from sb3_diffsubgoal.common.wrappers import ScaleAction, TruncateWhenFlipped, make_goal_env
 from sb3_diffsubgoal.datasets import DatasetError, generate_dataset
 from sb3_diffsubgoal.datasets.generators.ant_controller import (
     WEIGHTS_FILE,
@@ -214,3 +215,21 @@ def test_antmaze_generator_scales_the_controller_before_the_noise(untrained_cont
     assert abs(float(np.std(noisy.actions - 0.3)) - 0.2) < 0.02 and abs(float(np.mean(noisy.actions)) - 0.3) < 0.02
     with pytest.raises(ValueError, match=r"action_scale must be in \(0, 1\], got 1.5"):
         generate_dataset("AntMaze_UMaze-v5", 20, progress_bar=False, controller_path=str(path), action_scale=1.5)
+
+
+def test_scaled_actions_reach_the_ant_motors_scaled():
+    """``ScaleAction`` hands the ant ``scale`` times the agent's action; the agent's action space stays the env's, the
+    env's spec records the scale (``gym.make(env.spec)`` rebuilds it), and the wrapper refuses scales outside (0, 1]
+    and asymmetric action spaces."""
+    env = ScaleAction(make_goal_env("AntMaze_UMaze-v5"), 0.6)
+    assert env.action_space == env.unwrapped.action_space
+    env.reset(seed=0)
+    action = np.linspace(-1.0, 1.0, 8, dtype=np.float32)
+    env.step(action)
+    np.testing.assert_allclose(env.unwrapped.ant_env.data.ctrl, 0.6 * action, rtol=1e-6)
+    assert env.spec.additional_wrappers[-1].kwargs == {"scale": 0.6}
+    for scale in (0.0, -0.5, 1.5):
+        with pytest.raises(ValueError, match=f"scale must be in \\(0, 1\\], got {scale}"):
+            ScaleAction(make_goal_env("AntMaze_UMaze-v5"), scale)
+    with pytest.raises(ValueError, match="symmetric about 0"):
+        ScaleAction(RescaleAction(make_goal_env("AntMaze_UMaze-v5"), 0.0, 1.0), 0.5)

@@ -320,6 +320,26 @@ def test_goal_cell_fixes_the_goal_and_unsuccess_drops_the_trajectories_reaching_
         train.corrupt_kwargs(parse(["--algo", "diffsubgoal", "--corrupt", "unsuccess"]), env)
 
 
+def test_action_scale_scales_the_training_and_the_evaluation_env_alike(tmp_path: Path) -> None:
+    """``--action-scale`` wraps the evaluation env (and so the training env built on it) in ``ScaleAction``, is a
+    measured setting (1.0 for runs recorded before it existed), and is refused for algorithms that learn from the
+    prior data's actions, before anything runs."""
+    from sb3_diffsubgoal.common.wrappers import ScaleAction
+
+    import_benchmark_script("grid")
+    train = sys.modules["train"]
+    parse = train.build_parser().parse_args
+    args = parse(["--algo", "sac_her", "--env", "AntMaze_UMaze-v5", "--action-scale", "0.6"])
+    env = train.evaluation_env(args)
+    assert isinstance(env, ScaleAction) and env.scale == 0.6 and train.settings(args)["action_scale"] == 0.6
+    assert not isinstance(train.evaluation_env(parse(["--algo", "sac_her", "--env", "AntMaze_UMaze-v5"])), ScaleAction)
+    assert train.SETTINGS_BEFORE_THEY_EXISTED["action_scale"] == 1.0
+    command = [sys.executable, str(TRAIN), "--algo", "explore", "--action-scale", "0.5", "--out-dir", str(tmp_path)]
+    done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=120)
+    assert done.returncode != 0 and "explore learns from the prior data's actions" in done.stderr
+    assert not any(tmp_path.iterdir())
+
+
 def test_a_reused_offline_phase_is_refused_with_corrupted_data_or_other_constructor_arguments(tmp_path: Path) -> None:
     """``--pretrained-dir`` keys the saved offline phase by env, seed, data and sizes: other data must not reuse it."""
     for extra in (["--corrupt", "mini"], ["--algo-kwargs", '{"use_subgoals": false}']):

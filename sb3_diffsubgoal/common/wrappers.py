@@ -1,4 +1,4 @@
-"""Env adapters: report goal success under the key SB3 reads, for every goal env."""
+"""Env adapters: report goal success under the key SB3 reads, for every goal env; AntMaze training adapters."""
 
 from __future__ import annotations
 
@@ -6,6 +6,8 @@ import dataclasses
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
+from gymnasium.wrappers import TransformAction
 from stable_baselines3.common.callbacks import CallbackList, EvalCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, is_vecenv_wrapped
@@ -82,6 +84,31 @@ class TruncateWhenFlipped(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._steps_flipped >= self.flipped_steps:
             truncated, info = True, {**info, "flipped": True}
         return observation, reward, terminated, truncated, info
+
+
+class ScaleAction(TransformAction, gym.utils.RecordConstructorArgs):
+    """
+    Multiply every action by ``scale`` before the env sees it; the action space the agent sees stays the env's. An
+    agent at full action (SAC's squashed actions often are) then applies ``scale`` of the env's largest action. For
+    AntMaze: the package's ant data generator walks at 0.6 of the ant's torque (its controller flips the ant in 79 %
+    of UMaze episodes at full torque, 31 % at 0.6; docs/datasets.md), and the motors of D4RL's AntMaze ant, which the
+    paper used, reach 30 where this one's reach 150 (gymnasium's ``ant.xml``: gear 150; D4RL's: control range 30, gear
+    1, at twice the physics time step). Wrap the training and the evaluation env alike: the agent's actions
+    mean the same in both.
+
+    :param env: An env with a ``Box`` action space symmetric about 0 (so the scaled actions stay inside it)
+    :param scale: The factor, in (0, 1]
+    """
+
+    def __init__(self, env: gym.Env, scale: float) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, scale=scale)
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Box) or not np.array_equal(space.low, -space.high):
+            raise ValueError(f"ScaleAction needs a Box action space symmetric about 0, got {space}")
+        if not 0.0 < scale <= 1.0:
+            raise ValueError(f"scale must be in (0, 1], got {scale}")
+        self.scale = scale
+        TransformAction.__init__(self, env, lambda action: (scale * np.asarray(action)).astype(space.dtype), space)
 
 
 class VecSuccessInfoWrapper(VecEnvWrapper):
