@@ -97,7 +97,7 @@ def main() -> None:
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
     env = evaluation_env(args)  # benchmarks/train.py's evaluation env
-    model = ALGORITHM_CLASSES.get(args.algo, SAC).load(args.model, device="cpu")
+    model = ALGORITHM_CLASSES.get(args.algo, SAC).load(args.model, env=env, device="cpu")  # HER needs the env
     env.reset(seed=10_000 + args.seed)
     episodes = [run_episode(model, env) for _ in range(args.episodes)]
     result = {

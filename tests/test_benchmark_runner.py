@@ -507,3 +507,25 @@ def test_ant_flips_counts_a_flipped_ant() -> None:
     summary = ant_flips.summarise([flipped, upright])
     assert summary["episodes_with_a_flip"] == 0.5 and summary["median_first_flip_step"] == 1.0
     assert summary["share_of_steps_flipped"] == 0.5 and summary["success_rate"] == 0.0
+
+
+def test_ant_flips_runs_a_saved_her_model_at_its_action_scale(tmp_path: Path) -> None:
+    """``ant_flips.py`` loads an SB3 SAC+HER checkpoint (whose buffer needs the env) and records its action scale."""
+    from stable_baselines3 import SAC, HerReplayBuffer
+
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+
+    env = make_goal_env("AntMaze_UMaze-v5", ends_at_goal=True)
+    model = SAC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, buffer_size=1000, learning_starts=100,
+                policy_kwargs=dict(net_arch=[16]), batch_size=8, device="cpu")  # fmt: skip
+    model.learn(20)
+    model.save(tmp_path / "model.zip")
+    output = tmp_path / "flips.json"
+    command = [sys.executable, str(REPO / "benchmarks" / "ant_flips.py"), "--model", str(tmp_path / "model.zip"),
+               "--algo", "sac_her", "--env", "AntMaze_UMaze-v5", "--episodes", "1", "--action-scale", "0.5",
+               "--output", str(output)]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(output.read_text())
+    assert result["model_algo"] == "sac_her" and result["action_scale"] == 0.5 and result["model_steps"] == 20
+    assert len(result["episodes"]) == 1 and result["episodes"][0]["steps"] == 700  # UMaze's time limit, no goal reached
