@@ -346,14 +346,20 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
-def load_variant_results(folders: list[str], key: str, algo: str | None = None) -> dict[str, dict[str, list[dict]]]:
-    """Runs of a study's folders (of one algorithm, if given) grouped as ``{env: {value of args[key]: [run, ...]}}``."""
+def load_variant_results(
+    folders: list[str], key: str, algo: str | None = None, value_before_it_existed: object = None
+) -> dict[str, dict[str, list[dict]]]:
+    """
+    Runs of a study's folders (of one algorithm, if given) grouped as ``{env: {value of args[key]: [run, ...]}}``;
+    a run without ``key`` in its args counts as ``value_before_it_existed`` where that is given.
+    """
     grouped: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
     for folder in folders:
         for env, algos in load_results(folder).items():
             for name, runs in algos.items():
                 for run in runs if algo in (None, name) else []:
-                    grouped[env][run["args"][key]].append(run)
+                    absent = value_before_it_existed is not None and key not in run["args"]
+                    grouped[env][value_before_it_existed if absent else run["args"][key]].append(run)
     return grouped
 
 
@@ -705,9 +711,12 @@ class Study:
     envs: tuple[str, ...] = ()
     # a tag without _k<N> whose runs join the success-against-k figure at their subgoal_steps (a copied reference)
     k_reference: str | None = None
+    # the value of ``key`` in runs recorded before train.py had the argument (none: every run must have it)
+    value_before_it_existed: object = None
 
     def load(self, results: str) -> dict[str, dict[str, list[dict]]]:
-        grouped = load_variant_results([os.path.join(results, folder) for folder in self.folders], self.key, self.algo)
+        folders = [os.path.join(results, folder) for folder in self.folders]
+        grouped = load_variant_results(folders, self.key, self.algo, self.value_before_it_existed)
         return {env: variants for env, variants in grouped.items() if not self.envs or env in self.envs}
 
     def planned(self) -> dict[str, int]:
@@ -804,6 +813,9 @@ STUDIES = {
     "normalize_low_level_sawyerreach": Study(
         ("paper_envs", "sawyerreach_tuned"), "tag", "diffsubgoal", grid="sawyerreach_tuned", envs=("SawyerReach-v1",)
     ),
+    # AntMaze UMaze's ant at full and at 0.6 of its torque (benchmarks/train.py --action-scale), per algorithm
+    "antmaze_scale_sac_her": Study(("antmaze_scale",), "action_scale", "sac_her", value_before_it_existed=1.0),
+    "antmaze_scale_diffsubgoal": Study(("antmaze_scale",), "action_scale", "diffsubgoal", value_before_it_existed=1.0),
     # V's and the subgoal policy's pretraining counts apart on Large (grid pointmaze_large_split_pretrain, run with
     # --results benchmarks/results/pointmaze_large_split_pretrain); its references are the pretrain_large study's
     "split_pretrain_large": Study(

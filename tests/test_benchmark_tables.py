@@ -203,6 +203,17 @@ def test_a_study_spans_folders_and_keeps_to_its_algorithm(tmp_path):
     assert "sac_her" not in table
 
 
+def test_a_run_from_before_the_studied_argument_existed_counts_at_its_old_value(tmp_path):
+    """``antmaze_scale_sac_her``: a run without ``action_scale`` in its args (train.py before the argument) is a
+    full-torque run, not left out and not an error."""
+    env = "AntMaze_UMaze-v5"
+    write_run(tmp_path / "antmaze_scale", "sac_her", 0, [0.02, 0.02], env=env)  # no action_scale recorded
+    write_run(tmp_path / "antmaze_scale", "sac_her", 0, [0.0, 0.0], tag="_scale0.6", env=env, action_scale=0.6)
+    write_run(tmp_path / "antmaze_scale", "diffsubgoal", 0, [0.1, 0.2], tag="_scale0.6", env=env, action_scale=0.6)
+    variants = report.STUDIES["antmaze_scale_sac_her"].load(str(tmp_path))[env]
+    assert {value: [run["algo"] for run in runs] for value, runs in variants.items()} == {1.0: ["sac_her"], 0.6: ["sac_her"]}
+
+
 def test_the_k_ablation_is_drawn_from_its_k_tagged_cells(tmp_path):
     """Only the ``_k<N>`` cells of the ablations study go into the success-vs-k figure, keyed by their subgoal_steps."""
     folder = tmp_path / "ablations_medium"
@@ -306,10 +317,11 @@ def test_the_ant_flips_table_reads_ant_flips_files():
     )
     flips = {**common, **shares, "episodes_with_a_flip": 0.74, "median_first_flip_step": 60.0}
     never = {**common, **shares, "episodes_with_a_flip": 0.0, "median_first_flip_step": None}
-    never.update(episodes_flipped_at_end=0.0, share_of_steps_flipped=0.0, training_steps=None)
+    never.update(episodes_flipped_at_end=0.0, share_of_steps_flipped=0.0, training_steps=None, action_scale=0.6)
     _, _, row, row_never = report.table_ant_flips([flips, never]).splitlines()
-    assert (
-        "| DiffSubgoal | AntMaze_UMaze-v5 | 0 | 75,000 | 50 | 0.00 | 0.74 | 0.72 | 60 | 0.65 | 0.80 | 1.6 | 0.50 of 75,000 |"
-        in row
+    assert (  # a file from before --action-scale existed: full torque
+        "| DiffSubgoal | AntMaze_UMaze-v5 | 0 | 1 | 75,000 | 50 | 0.00 | 0.74 | 0.72 | 60 | 0.65 | 0.80 | 1.6 |"
+        " 0.50 of 75,000 |" in row
     )
+    assert "| 0 | 0.6 | 75,000 |" in row_never
     assert "| 0.00 | 0.00 | 0.00 | none | 0.00 | 0.80 | 1.6 | not measured |" in row_never
