@@ -31,21 +31,41 @@ def run_episode(model, env) -> dict:
     observation, _ = env.reset()
     start_xy = observation["achieved_goal"].copy()
     state, episode_start, flipped, magnitudes, info, done = None, np.ones(1, dtype=bool), [], [], {}, False
+    was_flipped = [bool(is_flipped(observation["observation"]))]  # before each step
     while not done:
         action, state = model.predict(observation, state=state, episode_start=episode_start, deterministic=True)
         magnitudes.append(float(np.abs(action).mean()))
         observation, _, terminated, truncated, info = env.step(action)
         flipped.append(bool(is_flipped(observation["observation"])))
+        was_flipped.append(flipped[-1])
         done, episode_start = terminated or truncated, np.zeros(1, dtype=bool)
     return {
         "success": bool(info["is_success"]),
         "steps": len(flipped),
+        **flip_events(np.array(was_flipped[:-1]), np.array(flipped)),
         "first_flip": flipped.index(True) + 1 if any(flipped) else None,
         "share_flipped": float(np.mean(flipped)),
         "flipped_at_end": flipped[-1],
         "mean_abs_action": float(np.mean(magnitudes)),
         "metres_from_start": float(np.linalg.norm(observation["achieved_goal"] - start_xy)),
     }
+
+
+def flip_events(flipped_before: np.ndarray, flipped_after: np.ndarray) -> dict:
+    """
+    Flips (a step from an upright to a flipped ant) and the steps that started upright, the steps at which a flip
+    could happen. Their ratio, the flip rate per upright step, compares training and evaluation steps fairly: a
+    flipped evaluation ant lies flipped to the end, a flipped training ant only until ``TruncateWhenFlipped`` ends its
+    episode, so the share of steps spent flipped says more about the episode's end than about the policy.
+    """
+    upright = ~flipped_before
+    return {"flips": int(np.sum(upright & flipped_after)), "upright_steps": int(np.sum(upright))}
+
+
+def flips_per_1000_upright_steps(events: list[dict]) -> float | None:
+    """The flip rate of several :func:`flip_events` counts, per 1000 steps that started upright (None without any)."""
+    upright = sum(event["upright_steps"] for event in events)
+    return 1000.0 * sum(event["flips"] for event in events) / upright if upright else None
 
 
 def summarise(episodes: list[dict]) -> dict:
@@ -58,6 +78,7 @@ def summarise(episodes: list[dict]) -> dict:
         "share_of_steps_flipped": float(np.mean([episode["share_flipped"] for episode in episodes])),
         "mean_abs_action": float(np.mean([episode["mean_abs_action"] for episode in episodes])),
         "median_metres_from_start": float(np.median([episode["metres_from_start"] for episode in episodes])),
+        "flips_per_1000_upright_steps": flips_per_1000_upright_steps(episodes),
     }
 
 
@@ -70,12 +91,22 @@ def entropy_coefficient(model) -> float | None:
 
 
 def training_steps_flipped(path: str) -> dict:
-    """The online transitions of a saved (HER) replay buffer: how many, and the share whose next state is flipped."""
+    """
+    The online transitions of a saved (HER) replay buffer: how many, the share whose next state is flipped, and the
+    flips per 1000 transitions that started upright (:func:`flip_events`).
+    """
     buffer = load_from_pkl(path)
     n_rows = buffer.buffer_size if buffer.full else buffer.pos
-    next_observations = buffer.next_observations["observation"][:n_rows]
-    flipped = is_flipped(next_observations.reshape(-1, next_observations.shape[-1]))
-    return {"online_transitions": int(flipped.size), "share_flipped": float(flipped.mean())}
+
+    def flipped(observations: np.ndarray) -> np.ndarray:
+        return is_flipped(observations[:n_rows].reshape(-1, observations.shape[-1]))
+
+    before, after = flipped(buffer.observations["observation"]), flipped(buffer.next_observations["observation"])
+    return {
+        "online_transitions": int(after.size),
+        "share_flipped": float(after.mean()),
+        "flips_per_1000_upright_steps": flips_per_1000_upright_steps([flip_events(before, after)]),
+    }
 
 
 def main() -> None:

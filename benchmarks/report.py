@@ -643,13 +643,20 @@ def table_subgoal_oracle(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def flip_rate(counts: dict) -> str:
+    """An ``ant_flips.py`` flip rate per 1000 upright steps, or "-" where the file is from before it was counted."""
+    rate = counts.get("flips_per_1000_upright_steps")
+    return "-" if rate is None else f"{rate:.1f}"
+
+
 def table_ant_flips(results: list[dict]) -> str:
     """One row per ``benchmarks/ant_flips.py`` file: how often the model's ant flipped in its evaluation episodes."""
     lines = [
         "| model | algorithm | env | seed | action scale | online steps | episodes | success | episodes with a flip |"
         " flipped at the end | median first flip (step) | steps flipped | mean \\|action\\| (agent's) |"
-        " median metres from start | training steps ending flipped | provenance |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        " median metres from start | training steps ending flipped | flips per 1000 upright steps: evaluation / training |"
+        " provenance |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for result in results:
         first_flip, algo, training = result["median_first_flip_step"], result["model_algo"], result.get("training_steps")
@@ -663,7 +670,7 @@ def table_ant_flips(results: list[dict]) -> str:
             f" {result['success_rate']:.2f} | {result['episodes_with_a_flip']:.2f} | {result['episodes_flipped_at_end']:.2f} |"
             f" {'none' if first_flip is None else f'{first_flip:.0f}'} | {result['share_of_steps_flipped']:.2f} |"
             f" {result['mean_abs_action']:.2f} | {result['median_metres_from_start']:.1f} | {trained} |"
-            f" {provenance_cell(result.get('provenance'))} |"
+            f" {flip_rate(result)} / {flip_rate(training or {})} | {provenance_cell(result.get('provenance'))} |"
         )
     return "\n".join(lines)
 

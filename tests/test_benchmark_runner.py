@@ -502,11 +502,18 @@ def test_ant_flips_counts_a_flipped_ant() -> None:
     flipped = ant_flips.run_episode(FlipsTheAnt(), env)
     assert flipped["steps"] == 8 and flipped["first_flip"] == 1 and flipped["share_flipped"] == 1.0
     assert flipped["flipped_at_end"] and not flipped["success"]
+    assert flipped["flips"] == 1 and flipped["upright_steps"] == 1  # upright at the reset, flipped from then on
     upright = ant_flips.run_episode(StandsStill(), env)
     assert upright["first_flip"] is None and upright["share_flipped"] == 0.0 and upright["metres_from_start"] < 0.5
+    assert upright["flips"] == 0 and upright["upright_steps"] == 8
     summary = ant_flips.summarise([flipped, upright])
     assert summary["episodes_with_a_flip"] == 0.5 and summary["median_first_flip_step"] == 1.0
     assert summary["share_of_steps_flipped"] == 0.5 and summary["success_rate"] == 0.0
+    assert summary["flips_per_1000_upright_steps"] == pytest.approx(1000 / 9)
+    # flips are counted from upright to flipped only: lying flipped, righting itself and flipping again is two
+    before = np.array([False, False, True, True, False, True])
+    after = np.array([False, True, True, False, True, True])
+    assert ant_flips.flip_events(before, after) == {"flips": 2, "upright_steps": 3}
 
 
 def test_ant_flips_runs_a_saved_her_model_at_its_action_scale(tmp_path: Path) -> None:
@@ -520,12 +527,15 @@ def test_ant_flips_runs_a_saved_her_model_at_its_action_scale(tmp_path: Path) ->
                 policy_kwargs=dict(net_arch=[16]), batch_size=8, device="cpu")  # fmt: skip
     model.learn(20)
     model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "replay_buffer.pkl")
     output = tmp_path / "flips.json"
     command = [sys.executable, str(REPO / "benchmarks" / "ant_flips.py"), "--model", str(tmp_path / "model.zip"),
                "--algo", "sac_her", "--env", "AntMaze_UMaze-v5", "--episodes", "1", "--action-scale", "0.5",
-               "--output", str(output)]  # fmt: skip
+               "--replay-buffer", str(tmp_path / "replay_buffer.pkl"), "--output", str(output)]  # fmt: skip
     done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads(output.read_text())
     assert result["model_algo"] == "sac_her" and result["action_scale"] == 0.5 and result["model_steps"] == 20
     assert len(result["episodes"]) == 1 and result["episodes"][0]["steps"] == 700  # UMaze's time limit, no goal reached
+    training = result["training_steps"]  # 20 random steps from upright: the buffer's transitions, none flipped
+    assert training == {"online_transitions": 20, "share_flipped": 0.0, "flips_per_1000_upright_steps": 0.0}

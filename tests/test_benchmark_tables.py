@@ -324,4 +324,6 @@ def test_the_ant_flips_table_reads_ant_flips_files():
         " 0.50 of 75,000 |" in row
     )
     assert "| 0 | 0.6 | 75,000 |" in row_never
-    assert "| 0.00 | 0.00 | 0.00 | none | 0.00 | 0.80 | 1.6 | not measured |" in row_never
+    assert "| 0.00 | 0.00 | 0.00 | none | 0.00 | 0.80 | 1.6 | not measured | - / - |" in row_never
+    flips["flips_per_1000_upright_steps"], flips["training_steps"]["flips_per_1000_upright_steps"] = 4.25, 1.5
+    assert "| 0.50 of 75,000 | 4.2 / 1.5 |" in report.table_ant_flips([flips]).splitlines()[2]
