@@ -54,7 +54,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_diffsubgoal import GCSL, RIS, DiffSubgoal, ExPLORe
 from sb3_diffsubgoal.common.evaluation import evaluate_success
 from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
-from sb3_diffsubgoal.common.wrappers import ScaleAction, TruncateWhenFlipped, make_goal_env
+from sb3_diffsubgoal.common.wrappers import ScaleAction, TerminateWhenFlipped, TruncateWhenFlipped, make_goal_env
 from sb3_diffsubgoal.datasets import (
     ObservationDataset,
     cached_dataset_path,
@@ -107,11 +107,13 @@ def rnd_coef(args: argparse.Namespace) -> float:
 # Arguments that change what a run measures (the step budget aside): a checkpoint or result file of other values
 # measured something else
 MEASURED_ARGS = ("env", "algo", "seed", "eval_freq", "eval_episodes", "net_width", "net_depth", "batch_size",
-                 "learning_starts", "algo_kwargs", "goal_cell", "truncate_when_flipped", "action_scale", "tag")  # fmt: skip
+                 "learning_starts", "algo_kwargs", "goal_cell", "truncate_when_flipped", "terminate_when_flipped",
+                 "action_scale", "tag")  # fmt: skip
 DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal", "corrupt", "corrupt_kwargs")
 # What runs recorded before an argument existed did: the value it stands for
 SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_kwargs": "{}", "generator_version": 1,
-                                "goal_cell": None, "truncate_when_flipped": False, "action_scale": 1.0}  # fmt: skip
+                                "goal_cell": None, "truncate_when_flipped": False, "terminate_when_flipped": False,
+                                "action_scale": 1.0}  # fmt: skip
 
 
 def settings(args: argparse.Namespace) -> dict:
@@ -132,6 +134,13 @@ def evaluation_env(args: argparse.Namespace) -> gym.Env:
     ``--action-scale`` applied."""
     env = make_goal_env(args.env, ends_at_goal=True, **goal_cell_kwargs(args))
     return ScaleAction(env, args.action_scale) if args.action_scale != 1.0 else env
+
+
+def end_flipped_episodes(args: argparse.Namespace, env: gym.Env) -> gym.Env:
+    """The training env's AntMaze wrappers: ``--truncate-when-flipped``, then ``--terminate-when-flipped`` over it
+    (which ends the episode at the flip, before the truncation 25 steps on could)."""
+    env = TruncateWhenFlipped(env) if args.truncate_when_flipped else env
+    return TerminateWhenFlipped(env) if args.terminate_when_flipped else env
 
 
 def training_env(args: argparse.Namespace, env):
@@ -493,7 +502,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--goal-cell", type=int, nargs=2, default=None, metavar=("ROW", "COL"),
                         help="mazes: train and evaluate on this one goal cell (default: the env's random goals)")  # fmt: skip
     parser.add_argument("--truncate-when-flipped", action="store_true",
-                        help="AntMaze: end training episodes after 25 flipped steps (TruncateWhenFlipped)")  # fmt: skip
+                        help="AntMaze: truncate training episodes after 25 flipped steps (TruncateWhenFlipped)")  # fmt: skip
+    parser.add_argument("--terminate-when-flipped", action="store_true",
+                        help="AntMaze: terminate training episodes at a flip (TerminateWhenFlipped; it comes first "
+                             "where --truncate-when-flipped is given too)")  # fmt: skip
     parser.add_argument("--action-scale", type=float, default=1.0,
                         help="factor in (0, 1] on the agent's actions, training and evaluation (ScaleAction)")  # fmt: skip
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
@@ -521,7 +533,7 @@ def main() -> None:
     os.makedirs(args.out_dir, exist_ok=True)
 
     env = evaluation_env(args)
-    env = TruncateWhenFlipped(env) if args.truncate_when_flipped else env  # the training env only
+    env = end_flipped_episodes(args, env)  # the training env only
     eval_env = Monitor(evaluation_env(args))
     run_name = f"{args.env}_{args.algo}_seed{args.seed}{args.tag}"
     checkpoint = Checkpoint(os.path.join(args.checkpoint_dir, run_name)) if args.checkpoint_dir else None

@@ -7,7 +7,7 @@ from helpers import MICRO, tiny_sac
 from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_diffsubgoal.common.wrappers import ScaleAction, TruncateWhenFlipped, make_goal_env
+from sb3_diffsubgoal.common.wrappers import ScaleAction, TerminateWhenFlipped, TruncateWhenFlipped, make_goal_env
 from sb3_diffsubgoal.datasets import DatasetError, generate_dataset
 from sb3_diffsubgoal.datasets.generators.ant_controller import (
     WEIGHTS_FILE,
@@ -119,6 +119,30 @@ def test_flipped_ant_truncates_the_training_episode():
         TruncateWhenFlipped(make_goal_env("PointMaze_UMaze-v3"))
     with pytest.raises(ValueError, match="flipped_steps must be >= 1, got 0"):
         TruncateWhenFlipped(make_goal_env("AntMaze_UMaze-v5"), flipped_steps=0)
+
+
+def test_flipped_ant_terminates_the_training_episode_at_the_flip():
+    """``TerminateWhenFlipped`` ends the episode at the first flipped step as a termination (SB3 does not bootstrap
+    through it), also over ``TruncateWhenFlipped``, whose truncation 25 steps later never comes."""
+    env = TerminateWhenFlipped(TruncateWhenFlipped(make_goal_env("AntMaze_UMaze-v5")))
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, terminated, truncated, info = env.step(np.zeros(8))
+        assert not terminated and not truncated and "flipped" not in info
+    ant = env.unwrapped.ant_env
+    qpos = ant.data.qpos.copy()
+    qpos[3:7] = [0.0, 1.0, 0.0, 0.0]  # 180 degrees about x
+    ant.set_state(qpos, np.zeros_like(ant.data.qvel))
+    observation, _, terminated, truncated, info = env.step(np.zeros(8))
+    assert is_flipped(observation["observation"]) and terminated and not truncated and info["flipped"]
+    venv = DummyVecEnv([lambda: TerminateWhenFlipped(make_goal_env("AntMaze_UMaze-v5"))])
+    venv.reset()
+    ant = venv.envs[0].unwrapped.ant_env
+    ant.set_state(qpos, np.zeros_like(ant.data.qvel))
+    *_, dones, infos = venv.step(np.zeros((1, 8)))
+    assert dones[0] and not infos[0]["TimeLimit.truncated"] and infos[0]["flipped"]  # no bootstrap
+    with pytest.raises(ValueError, match="TerminateWhenFlipped watches an AntMaze ant"):
+        TerminateWhenFlipped(make_goal_env("PointMaze_UMaze-v3"))
 
 
 @pytest.fixture(scope="module")

@@ -324,7 +324,7 @@ def test_action_scale_scales_the_training_and_the_evaluation_env_alike(tmp_path:
     """``--action-scale`` wraps the evaluation env (and so the training env built on it) in ``ScaleAction``, is a
     measured setting (1.0 for runs recorded before it existed), and is refused for algorithms that learn from the
     prior data's actions, before anything runs."""
-    from sb3_diffsubgoal.common.wrappers import ScaleAction
+    from sb3_diffsubgoal.common.wrappers import ScaleAction, TerminateWhenFlipped, TruncateWhenFlipped
 
     import_benchmark_script("grid")
     train = sys.modules["train"]
@@ -334,6 +334,12 @@ def test_action_scale_scales_the_training_and_the_evaluation_env_alike(tmp_path:
     assert isinstance(env, ScaleAction) and env.scale == 0.6 and train.settings(args)["action_scale"] == 0.6
     assert not isinstance(train.evaluation_env(parse(["--algo", "sac_her", "--env", "AntMaze_UMaze-v5"])), ScaleAction)
     assert train.SETTINGS_BEFORE_THEY_EXISTED["action_scale"] == 1.0
+    assert train.SETTINGS_BEFORE_THEY_EXISTED["terminate_when_flipped"] is False
+    both = parse(["--algo", "sac_her", "--env", "AntMaze_UMaze-v5", "--truncate-when-flipped", "--terminate-when-flipped"])
+    assert train.settings(both)["terminate_when_flipped"] and train.settings(both)["truncate_when_flipped"]
+    wrapped = train.end_flipped_episodes(both, train.evaluation_env(both))
+    assert isinstance(wrapped, TerminateWhenFlipped) and type(wrapped.env) is TruncateWhenFlipped
+    assert train.end_flipped_episodes(args, env) is env
     command = [sys.executable, str(TRAIN), "--algo", "explore", "--action-scale", "0.5", "--out-dir", str(tmp_path)]
     done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=120)
     assert done.returncode != 0 and "explore learns from the prior data's actions" in done.stderr

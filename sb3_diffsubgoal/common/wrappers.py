@@ -63,12 +63,14 @@ class TruncateWhenFlipped(gym.Wrapper, gym.utils.RecordConstructorArgs):
     :param flipped_steps: Steps in a row the ant lies flipped before the episode ends (>= 1; 1 ends it at the flip)
     """
 
+    ends_as_termination = False  # a truncation (TerminateWhenFlipped: a termination)
+
     def __init__(self, env: gym.Env, flipped_steps: int = 25) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, flipped_steps=flipped_steps)
         gym.Wrapper.__init__(self, env)
         if not hasattr(env.unwrapped, "ant_env"):
             name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
-            raise ValueError(f"TruncateWhenFlipped watches an AntMaze ant; {name} has none (no ant_env)")
+            raise ValueError(f"{type(self).__name__} watches an AntMaze ant; {name} has none (no ant_env)")
         if flipped_steps < 1:
             raise ValueError(f"flipped_steps must be >= 1, got {flipped_steps}")
         self.flipped_steps = flipped_steps
@@ -82,8 +84,27 @@ class TruncateWhenFlipped(gym.Wrapper, gym.utils.RecordConstructorArgs):
         observation, reward, terminated, truncated, info = self.env.step(action)
         self._steps_flipped = self._steps_flipped + 1 if is_flipped(observation["observation"]) else 0
         if self._steps_flipped >= self.flipped_steps:
-            truncated, info = True, {**info, "flipped": True}
+            info = {**info, "flipped": True}
+            terminated, truncated = (True, truncated) if self.ends_as_termination else (terminated, True)
         return observation, reward, terminated, truncated, info
+
+
+class TerminateWhenFlipped(TruncateWhenFlipped):
+    """
+    :class:`TruncateWhenFlipped`, but the episode ends as a termination (``terminated``), as Ant-v5 ends an unhealthy
+    ant's: SB3 does not bootstrap through it, so the critics learn that a flipped ant's future is worth nothing, where
+    after a truncation they extrapolate it from their own estimates. HER relabels such an episode's goals as any
+    other's. Meant for training envs; evaluate on the env without it.
+
+    :param env: An AntMaze env (``gymnasium_robotics``' ``AntMaze_*``), its 27-D or 105-D observations
+    :param flipped_steps: Steps in a row the ant lies flipped before the episode ends (>= 1; 1, the default, ends it
+        at the flip, as Ant-v5 does)
+    """
+
+    ends_as_termination = True
+
+    def __init__(self, env: gym.Env, flipped_steps: int = 1) -> None:
+        super().__init__(env, flipped_steps=flipped_steps)
 
 
 class ScaleAction(TransformAction, gym.utils.RecordConstructorArgs):
