@@ -102,10 +102,43 @@ def training_steps_flipped(path: str) -> dict:
         return is_flipped(observations[:n_rows].reshape(-1, observations.shape[-1]))
 
     before, after = flipped(buffer.observations["observation"]), flipped(buffer.next_observations["observation"])
+    rewards = getattr(buffer, "intrinsic_rewards", None)  # DiffSubgoal's stored guidance rewards
     return {
         "online_transitions": int(after.size),
         "share_flipped": float(after.mean()),
         "flips_per_1000_upright_steps": flips_per_1000_upright_steps([flip_events(before, after)]),
+        "guidance_reward": None
+        if rewards is None
+        else guidance_reward_around_flips(before, after, rewards[:n_rows].ravel(), buffer.ep_start[:n_rows].ravel()),
+    }
+
+
+def guidance_reward_around_flips(
+    flipped_before: np.ndarray, flipped_after: np.ndarray, rewards: np.ndarray, episode_starts: np.ndarray
+) -> dict:
+    """
+    What DiffSubgoal's guidance reward r_i = 2 sigma(V(s', g_sub) - V(s, g_sub)) - 1 (as stored with each transition,
+    on the subgoal pursued) paid the low level around its flips: its mean over upright steps, over the flips
+    themselves, over steps of a flipped ant, and over the ``lead`` steps before each flip within its episode
+    (``episode_starts``: each row's episode's first row, a HER buffer's ``ep_start``). A flip that pays more than an
+    upright step is one the guidance critic learns to seek. Rows without a stored reward (NaN) are left out.
+    """
+    lead = 10
+    flips = np.flatnonzero(~flipped_before & flipped_after)
+    rows = flips[:, None] - np.arange(1, lead + 1)[None, :]
+    before_flips = rows[rows >= episode_starts[flips][:, None]]
+
+    def mean(mask_or_rows: np.ndarray) -> float | None:
+        values = rewards[mask_or_rows]
+        values = values[np.isfinite(values)]
+        return float(values.mean()) if values.size else None
+
+    return {
+        "upright_steps": mean(~flipped_before & ~flipped_after),
+        "flips": mean(flips),
+        f"{lead}_steps_before_a_flip": mean(before_flips),
+        "flipped_steps": mean(flipped_before & flipped_after),
+        "rows_with_a_reward": int(np.isfinite(rewards).sum()),
     }
 
 

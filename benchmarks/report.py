@@ -675,6 +675,27 @@ def table_ant_flips(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def table_guidance_around_flips(results: list[dict]) -> str:
+    """One row per ``ant_flips.py`` file whose replay buffer held DiffSubgoal's guidance rewards: their means."""
+    lines = [
+        "| model | action scale | online steps | guidance reward r_i: upright steps | flips | 10 steps before a flip |"
+        " flipped steps | transitions with r_i |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for result in results:
+        paid = (result.get("training_steps") or {}).get("guidance_reward")
+        if paid is None:
+            continue
+        means = [paid[key] for key in ("upright_steps", "flips", "10_steps_before_a_flip", "flipped_steps")]
+        lines.append(
+            f"| `{'/'.join(Path(result['args']['model']).parts[-3:])}` | {result.get('action_scale', 1.0):g}"
+            f" | {result['model_steps']:,} | "
+            + " | ".join("-" if mean is None else f"{mean:+.3f}" for mean in means)
+            + f" | {paid['rows_with_a_reward']:,} |"
+        )
+    return "\n".join(lines)
+
+
 # section name: (result file glob, renderer) for results that are not training runs
 OTHER_SECTIONS = {
     "timing": ("timing_*.json", table_timing),
@@ -699,6 +720,8 @@ OTHER_TABLES = {
     "subgoal_validity_antmaze": ("antmaze*/subgoal_validity_*.json", table_subgoal_validity),
     # how often AntMaze agents' ants flip in their evaluation episodes (benchmarks/ant_flips.py on cell checkpoints)
     "ant_flips": ("antmaze*/ant_flips_*.json", table_ant_flips),
+    # what DiffSubgoal's stored guidance rewards paid around its ants' flips (ant_flips.py --replay-buffer)
+    "ant_flips_guidance": ("antmaze*/ant_flips_*.json", table_guidance_around_flips),
 }
 
 

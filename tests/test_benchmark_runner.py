@@ -520,6 +520,17 @@ def test_ant_flips_counts_a_flipped_ant() -> None:
     before = np.array([False, False, True, True, False, True])
     after = np.array([False, True, True, False, True, True])
     assert ant_flips.flip_events(before, after) == {"flips": 2, "upright_steps": 3}
+    # the guidance reward around flips: a flip at row 6, whose episode starts at row 5 (row 4 is another episode's)
+    after = np.zeros(10, dtype=bool)
+    after[6:] = True
+    before = np.concatenate([[False], after[:-1]])
+    rewards = np.arange(10) * 0.1
+    rewards[8] = np.nan  # no stored reward: left out
+    starts = np.array([0] * 5 + [5] * 5)
+    paid = ant_flips.guidance_reward_around_flips(before, after, rewards, starts)
+    assert paid["flips"] == pytest.approx(0.6) and paid["10_steps_before_a_flip"] == pytest.approx(0.5)
+    assert paid["upright_steps"] == pytest.approx(0.25) and paid["flipped_steps"] == pytest.approx((0.7 + 0.9) / 2)
+    assert paid["rows_with_a_reward"] == 9
 
 
 def test_ant_flips_runs_a_saved_her_model_at_its_action_scale(tmp_path: Path) -> None:
@@ -544,4 +555,5 @@ def test_ant_flips_runs_a_saved_her_model_at_its_action_scale(tmp_path: Path) ->
     assert result["model_algo"] == "sac_her" and result["action_scale"] == 0.5 and result["model_steps"] == 20
     assert len(result["episodes"]) == 1 and result["episodes"][0]["steps"] == 700  # UMaze's time limit, no goal reached
     training = result["training_steps"]  # 20 random steps from upright: the buffer's transitions, none flipped
-    assert training == {"online_transitions": 20, "share_flipped": 0.0, "flips_per_1000_upright_steps": 0.0}
+    assert training == {"online_transitions": 20, "share_flipped": 0.0, "flips_per_1000_upright_steps": 0.0,
+                        "guidance_reward": None}  # SB3 SAC+HER: no guidance rewards stored  # fmt: skip

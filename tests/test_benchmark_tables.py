@@ -327,3 +327,9 @@ def test_the_ant_flips_table_reads_ant_flips_files():
     assert "| 0.00 | 0.00 | 0.00 | none | 0.00 | 0.80 | 1.6 | not measured | - / - |" in row_never
     flips["flips_per_1000_upright_steps"], flips["training_steps"]["flips_per_1000_upright_steps"] = 4.25, 1.5
     assert "| 0.50 of 75,000 | 4.2 / 1.5 |" in report.table_ant_flips([flips]).splitlines()[2]
+    # the guidance table: a row only for files whose buffer held guidance rewards
+    paid = {"upright_steps": 0.028, "flips": 0.077, "10_steps_before_a_flip": 0.1, "flipped_steps": -0.041}
+    flips["training_steps"]["guidance_reward"] = {**paid, "rows_with_a_reward": 75_000}
+    rows = report.table_guidance_around_flips([flips, never]).splitlines()[2:]
+    model = "`checkpoints/AntMaze_UMaze-v5_diffsubgoal_seed0/model.zip`"
+    assert rows == [f"| {model} | 1 | 75,000 | +0.028 | +0.077 | +0.100 | -0.041 | 75,000 |"]
