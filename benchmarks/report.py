@@ -843,9 +843,10 @@ STUDIES = {
     "normalize_low_level_sawyerreach": Study(
         ("paper_envs", "sawyerreach_tuned"), "tag", "diffsubgoal", grid="sawyerreach_tuned", envs=("SawyerReach-v1",)
     ),
-    # AntMaze UMaze's ant at full and at 0.6 of its torque (benchmarks/train.py --action-scale), per algorithm
+    # AntMaze UMaze's ant at full and at 0.6 of its torque (benchmarks/train.py --action-scale), per algorithm; DiffSubgoal by
+    # tag, which also says how its training episodes ended at a flip
     "antmaze_scale_sac_her": Study(("antmaze_scale",), "action_scale", "sac_her", value_before_it_existed=1.0),
-    "antmaze_scale_diffsubgoal": Study(("antmaze_scale",), "action_scale", "diffsubgoal", value_before_it_existed=1.0),
+    "antmaze_scale_diffsubgoal": Study(("antmaze_scale",), "tag", "diffsubgoal"),  # _scale0.6, _scale0.6_terminate
     # V's and the subgoal policy's pretraining counts apart on Large (grid pointmaze_large_split_pretrain, run with
     # --results benchmarks/results/pointmaze_large_split_pretrain); its references are the pretrain_large study's
     "split_pretrain_large": Study(
