@@ -31,18 +31,17 @@ def run_episode(model, env) -> dict:
     observation, _ = env.reset()
     start_xy = observation["achieved_goal"].copy()
     state, episode_start, flipped, magnitudes, info, done = None, np.ones(1, dtype=bool), [], [], {}, False
-    was_flipped = [bool(is_flipped(observation["observation"]))]  # before each step
+    flipped_at_reset = bool(is_flipped(observation["observation"]))
     while not done:
         action, state = model.predict(observation, state=state, episode_start=episode_start, deterministic=True)
         magnitudes.append(float(np.abs(action).mean()))
         observation, _, terminated, truncated, info = env.step(action)
         flipped.append(bool(is_flipped(observation["observation"])))
-        was_flipped.append(flipped[-1])
         done, episode_start = terminated or truncated, np.zeros(1, dtype=bool)
     return {
         "success": bool(info["is_success"]),
         "steps": len(flipped),
-        **flip_events(np.array(was_flipped[:-1]), np.array(flipped)),
+        **flip_events(np.array([flipped_at_reset, *flipped[:-1]]), np.array(flipped)),  # before and after each step
         "first_flip": flipped.index(True) + 1 if any(flipped) else None,
         "share_flipped": float(np.mean(flipped)),
         "flipped_at_end": flipped[-1],

@@ -649,10 +649,15 @@ def flip_rate(counts: dict) -> str:
     return "-" if rate is None else f"{rate:.1f}"
 
 
+def ant_flips_model_cells(result: dict) -> str:
+    """An ``ant_flips.py`` file's model (the last three parts of its path) and action scale, as two table cells."""
+    return f"`{'/'.join(Path(result['args']['model']).parts[-3:])}` | {result.get('action_scale', 1.0):g}"
+
+
 def table_ant_flips(results: list[dict]) -> str:
     """One row per ``benchmarks/ant_flips.py`` file: how often the model's ant flipped in its evaluation episodes."""
     lines = [
-        "| model | algorithm | env | seed | action scale | online steps | episodes | success | episodes with a flip |"
+        "| model | action scale | algorithm | env | seed | online steps | episodes | success | episodes with a flip |"
         " flipped at the end | median first flip (step) | steps flipped | mean \\|action\\| (agent's) |"
         " median metres from start | training steps ending flipped | flips per 1000 upright steps: evaluation / training |"
         " provenance |",
@@ -664,9 +669,8 @@ def table_ant_flips(results: list[dict]) -> str:
             "not measured" if training is None else f"{training['share_flipped']:.2f} of {training['online_transitions']:,}"
         )
         lines.append(
-            f"| `{'/'.join(Path(result['args']['model']).parts[-3:])}` | {LABELS.get(algo, algo)}"
-            f" | {result['env']} | {result['seed']} | {result.get('action_scale', 1.0):g} | {result['model_steps']:,}"
-            f" | {len(result['episodes'])} |"
+            f"| {ant_flips_model_cells(result)} | {LABELS.get(algo, algo)} | {result['env']} | {result['seed']}"
+            f" | {result['model_steps']:,} | {len(result['episodes'])} |"
             f" {result['success_rate']:.2f} | {result['episodes_with_a_flip']:.2f} | {result['episodes_flipped_at_end']:.2f} |"
             f" {'none' if first_flip is None else f'{first_flip:.0f}'} | {result['share_of_steps_flipped']:.2f} |"
             f" {result['mean_abs_action']:.2f} | {result['median_metres_from_start']:.1f} | {trained} |"
@@ -688,8 +692,7 @@ def table_guidance_around_flips(results: list[dict]) -> str:
             continue
         means = [paid[key] for key in ("upright_steps", "flips", "10_steps_before_a_flip", "flipped_steps")]
         lines.append(
-            f"| `{'/'.join(Path(result['args']['model']).parts[-3:])}` | {result.get('action_scale', 1.0):g}"
-            f" | {result['model_steps']:,} | "
+            f"| {ant_flips_model_cells(result)} | {result['model_steps']:,} | "
             + " | ".join("-" if mean is None else f"{mean:+.3f}" for mean in means)
             + f" | {paid['rows_with_a_reward']:,} |"
         )

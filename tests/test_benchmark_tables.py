@@ -320,10 +320,10 @@ def test_the_ant_flips_table_reads_ant_flips_files():
     never.update(episodes_flipped_at_end=0.0, share_of_steps_flipped=0.0, training_steps=None, action_scale=0.6)
     _, _, row, row_never = report.table_ant_flips([flips, never]).splitlines()
     assert (  # a file from before --action-scale existed: full torque
-        "| DiffSubgoal | AntMaze_UMaze-v5 | 0 | 1 | 75,000 | 50 | 0.00 | 0.74 | 0.72 | 60 | 0.65 | 0.80 | 1.6 |"
+        "model.zip` | 1 | DiffSubgoal | AntMaze_UMaze-v5 | 0 | 75,000 | 50 | 0.00 | 0.74 | 0.72 | 60 | 0.65 | 0.80 | 1.6 |"
         " 0.50 of 75,000 |" in row
     )
-    assert "| 0 | 0.6 | 75,000 |" in row_never
+    assert "model.zip` | 0.6 | DiffSubgoal |" in row_never
     assert "| 0.00 | 0.00 | 0.00 | none | 0.00 | 0.80 | 1.6 | not measured | - / - |" in row_never
     flips["flips_per_1000_upright_steps"], flips["training_steps"]["flips_per_1000_upright_steps"] = 4.25, 1.5
     assert "| 0.50 of 75,000 | 4.2 / 1.5 |" in report.table_ant_flips([flips]).splitlines()[2]
