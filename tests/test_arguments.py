@@ -34,6 +34,7 @@ from sb3_diffsubgoal.diffsubgoal import DiffSubgoal
         (dict(subgoal_learning_rate=0.0), "subgoal_learning_rate"),
         (dict(goal_threshold=0), "goal_threshold"),
         (dict(replay_buffer_class=DictReplayBuffer), "replay_buffer_class"),
+        (dict(failure_terminations=True, replay_buffer_kwargs=dict(relabel_reward="env")), "failure_terminations"),
     ],
 )
 def test_bad_hyperparameters(env, kwargs, name):

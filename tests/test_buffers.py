@@ -118,6 +118,39 @@ def test_two_envs():
     env.close()
 
 
+def add_episode(buffer: DiffSubgoalHerReplayBuffer, start: float, n_steps: int, last_info: dict) -> None:
+    """An episode of ``n_steps`` transitions walking +1 in x from ``start`` toward an unreachable goal."""
+    goal = np.array([[100.0, 100.0]], dtype=np.float32)
+    for step in range(n_steps):
+        position = np.array([[start + step, 0.0]], dtype=np.float32)
+        obs = {"observation": np.zeros((1, 4)), "achieved_goal": position, "desired_goal": goal}
+        next_obs = {**obs, "achieved_goal": position + np.array([[1.0, 0.0]], dtype=np.float32)}
+        last = step == n_steps - 1
+        buffer.add(obs, next_obs, np.zeros((1, 2)), np.zeros(1), np.array([last]), [last_info if last else {}])
+
+
+def test_failures_mark_unsuccessful_terminations(vec_env):
+    """
+    ``failures`` flags the transitions where the env terminated the episode without success, unless the sampled
+    (relabelled) goal is reached there; truncations, successes and other steps are no failures. Catches: a
+    truncation or success counted as a failure, failures on the wrong row, a reached relabelled goal still failed.
+    """
+    buffer = empty_buffer(vec_env, relabel_reward="goal_reached", future_offset_scale=2.0)
+    add_episode(buffer, 0.0, 4, {"is_success": False})  # failure at x = 3 -> 4
+    add_episode(buffer, 10.0, 4, {"TimeLimit.truncated": True, "is_success": False})
+    add_episode(buffer, 20.0, 4, {"is_success": True})  # success, whatever the stored goal says
+    add_episode(buffer, 30.0, 4, {})  # terminated, no success reported: a failure at x = 33 -> 34
+    np.testing.assert_array_equal(np.flatnonzero(buffer.failed_terminations[:16, 0]), [3, 15])
+    samples = buffer.sample(2000)
+    failures = samples.failures.numpy().ravel()
+    x = samples.observations["achieved_goal"].numpy()[:, 0]
+    reached = samples.rewards.numpy().ravel() == 0
+    at_failure = np.isin(x, [3.0, 33.0])
+    np.testing.assert_array_equal(failures, (at_failure & ~reached).astype(np.float32))
+    assert failures.sum() > 0 and (at_failure & reached).any()  # both cases drawn
+    np.testing.assert_array_equal(samples.dones.numpy().ravel(), reached.astype(np.float32))  # dones: reaching alone
+
+
 @pytest.mark.parametrize("n_envs, buffer_size", [(1, 10_000), (2, 10_000), (1, 120)])
 def test_goal_reached_sampling_draws_hers_batch(n_envs, buffer_size):
     """
@@ -138,7 +171,7 @@ def test_goal_reached_sampling_draws_hers_batch(n_envs, buffer_size):
         fast = buffer.sample(64)
         np.random.seed(seed)
         reference = buffer._sample_through_her(64)
-        for name in ("actions", "dones", "rewards", "pursued_goals", "intrinsic_rewards"):
+        for name in ("actions", "dones", "rewards", "pursued_goals", "intrinsic_rewards", "failures"):
             np.testing.assert_array_equal(getattr(fast, name).numpy(), getattr(reference, name).numpy(), err_msg=name)
         for part in ("observations", "next_observations"):
             for key, value in getattr(reference, part).items():

@@ -320,6 +320,48 @@ def test_rnd_bonus_enters_the_critic_target(pretrained, monkeypatch):
     th.testing.assert_close(off, without)
 
 
+def test_failure_terminations_are_absorbing_in_both_critics(pretrained, monkeypatch):
+    """
+    failure_terminations=True: at the rows the buffer marks as failures the SAC target bootstraps from
+    -1 / (1 - gamma) and Q_g regresses r_i = -1; the other rows keep their targets, and the default ignores the
+    failures. Catches: the mask inverted or ignored, the value of never reaching taken as 0 (a termination's usual
+    value, which would pay the agent for failing), r_i left at V's progress on a failure.
+    """
+    model, *_ = pretrained
+    batch = fix_batch(model, monkeypatch)
+    failures = th.zeros_like(batch.dones)
+    failures[::3] = 1.0
+    batch = batch._replace(failures=failures)
+    assert (batch.dones[::3] == 0).any(), "no unreached row among the failures: the test would be vacuous"
+    monkeypatch.setattr(model, "rnd_coef", 0.0)
+
+    def target(enabled: bool) -> th.Tensor:
+        monkeypatch.setattr(model, "failure_terminations", enabled)
+        monkeypatch.setattr(model.replay_buffer, "sample", lambda *args, **kwargs: batch)
+        return critic_target(model, monkeypatch, lambda x, value: value)[0]
+
+    ignored, absorbing = target(False), target(True)
+    failed = failures.bool()
+    th.testing.assert_close(absorbing[~failed], ignored[~failed])
+    never_reaching = batch.rewards + (1 - batch.dones) * model.gamma * (-1.0 / (1.0 - model.gamma))
+    th.testing.assert_close(absorbing[failed], never_reaching[failed])
+    assert not th.allclose(absorbing[failed], ignored[failed])
+
+    regressions: list = []
+    monkeypatch.setattr(model, "failure_terminations", True)
+    monkeypatch.setattr(model.replay_buffer, "sample", lambda *args, **kwargs: batch)
+    spy(monkeypatch, guided_sac_module, "guidance_critic_loss", regressions)
+    model._train_low_level(MICRO["batch_size"], update_index=UPDATE_INDEX)
+    goal = guidance_goal(batch)
+    with th.no_grad():
+        progress = model.value_net.value(high_level_state(batch.next_observations), goal) - model.value_net.value(
+            high_level_state(batch.observations), goal
+        )
+    (_, reward_i), *_ = [record["args"] for record in regressions]
+    expected = th.where(failed.reshape(-1), th.full_like(progress, -1.0), 2 * th.sigmoid(progress) - 1)
+    th.testing.assert_close(reward_i, expected)
+
+
 # ---------------------------------------------------------------- 5. no dataset: env goal, then diffusion subgoals
 def test_no_dataset_switches_to_diffusion_subgoals(monkeypatch):
     """

@@ -24,8 +24,10 @@ class GoalReplayBufferSamples(NamedTuple):
     transition, before HER relabelling (for DiffSubgoal, the subgoal the agent pursued at that step). HER replaces
     ``observations["desired_goal"]`` in the relabelled rows; ``pursued_goals`` keeps what was stored, raw (not
     normalised by a VecNormalize). ``intrinsic_rewards`` (B,) are the values stored with the rows by
-    :meth:`DiffSubgoalHerReplayBuffer.store_intrinsic_rewards` (NaN where none was stored). Code that reads only SB3's
-    fields (plain SAC) sees no difference.
+    :meth:`DiffSubgoalHerReplayBuffer.store_intrinsic_rewards` (NaN where none was stored). ``failures`` (B, 1), with
+    ``relabel_reward="goal_reached"``: 1 where the env terminated the episode at that transition without success
+    (see :meth:`DiffSubgoalHerReplayBuffer.add`) and the (relabelled) goal was not reached, else 0; ``dones`` are
+    those of reaching the goal alone. Code that reads only SB3's fields (plain SAC) sees no difference.
     """
 
     observations: dict[str, th.Tensor]
@@ -36,6 +38,7 @@ class GoalReplayBufferSamples(NamedTuple):
     discounts: th.Tensor | None = None
     pursued_goals: th.Tensor | None = None
     intrinsic_rewards: th.Tensor | None = None
+    failures: th.Tensor | None = None
 
 
 class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
@@ -67,7 +70,8 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         of this scale (clipped to the episode) instead of uniformly; ``None`` keeps HER's uniform offsets
     :param zero_offset_prob: With ``future_offset_scale``, fraction of relabelled goals forced to offset 0
     :param relabel_reward: "env" (rewards from ``env.compute_reward``, as HER) or "goal_reached" (0 and done when
-        the goal is reached, -1 otherwise; the env's stored rewards and terminations are not used)
+        the goal is reached, -1 otherwise; the env's stored rewards are not used, and its terminations only mark the
+        samples' ``failures``, which the learner may use or ignore: DiffSubgoal's ``failure_terminations``)
     :param goal_threshold: If set, "reached" means ``||achieved - desired|| <= goal_threshold``; otherwise a goal is
         reached when ``compute_reward(achieved, desired)`` equals ``compute_reward(desired, desired)``
     :param store_online_trajectories: Also copy each finished online episode into the trajectory store
@@ -126,6 +130,8 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         # A per-transition value computed when the transition was stored (DiffSubgoal: the intrinsic reward of the
         # pursued subgoal under a frozen V); NaN = none stored
         self.intrinsic_rewards = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
+        # Whether the env ended the episode at the transition by a termination that was not a success (add())
+        self.failed_terminations = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
         self._valid_rows: np.ndarray | None = None  # flat indices HER may sample, rebuilt when an episode ends
 
     # ----- online part (HER layout) -----
@@ -138,7 +144,16 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        """
+        HER's ``add``, which also records whether each env's episode ended here by a failed termination: ``done``,
+        not a truncation (``infos[i]["TimeLimit.truncated"]``) and no success (``infos[i]["is_success"]`` or
+        ``["success"]``), e.g. :class:`~sb3_diffsubgoal.common.wrappers.TerminateWhenFlipped`'s flipped ant.
+        """
         self.intrinsic_rewards[self.pos] = np.nan  # a new transition has none yet
+        self.failed_terminations[self.pos] = [
+            bool(ended) and not info.get("TimeLimit.truncated", False) and not info.get("is_success", info.get("success"))
+            for ended, info in zip(done, infos, strict=True)
+        ]
         overwrites_episode = bool(self.ep_length[self.pos].any())  # HER then forgets that episode
         super().add(obs, next_obs, action, reward, done, infos)
         if overwrites_episode or np.any(done):
@@ -246,6 +261,8 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
         self._valid_rows = None
         if "intrinsic_rewards" not in state:  # pickled by 0.1.0: no value stored with any row
             self.intrinsic_rewards = np.full((self.buffer_size, self.n_envs), np.nan, dtype=np.float32)
+        if "failed_terminations" not in state:  # pickled before failures were kept: none known
+            self.failed_terminations = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> GoalReplayBufferSamples:  # type: ignore[override]
         """
@@ -286,12 +303,17 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
     def _with_goal_reached_rewards(
         self, samples: GoalReplayBufferSamples, batch_indices: np.ndarray, env_indices: np.ndarray, raw_goals: np.ndarray
     ) -> GoalReplayBufferSamples:
-        """The samples with 0 / -1 rewards and terminations of reaching ``raw_goals`` (relabel_reward="goal_reached")."""
+        """
+        The samples with 0 / -1 rewards and terminations of reaching ``raw_goals`` (relabel_reward="goal_reached"),
+        and the env's failed terminations at transitions that do not reach them.
+        """
         raw_next_achieved = self.next_observations["achieved_goal"][batch_indices, env_indices].astype(np.float32)
         infos = list(self.infos[batch_indices, env_indices]) if self.copy_info_dict else None
         reached = self.goal_reached(raw_next_achieved, raw_goals, infos)
         reached_tensor = self.to_torch(reached.astype(np.float32)).reshape(-1, 1)
-        return samples._replace(rewards=reached_tensor - 1.0, dones=reached_tensor)
+        failed = self.failed_terminations[batch_indices, env_indices] & ~reached
+        failures = self.to_torch(failed.astype(np.float32)).reshape(-1, 1)
+        return samples._replace(rewards=reached_tensor - 1.0, dones=reached_tensor, failures=failures)
 
     def _sample_goal_reached(self, batch_size: int) -> GoalReplayBufferSamples:
         """

@@ -93,8 +93,11 @@ class TerminateWhenFlipped(TruncateWhenFlipped):
     """
     :class:`TruncateWhenFlipped`, but the episode ends as a termination (``terminated``), as Ant-v5 ends an unhealthy
     ant's: SB3 does not bootstrap through it, so the critics learn that a flipped ant's future is worth nothing, where
-    after a truncation they extrapolate it from their own estimates. HER relabels such an episode's goals as any
-    other's. Meant for training envs; evaluate on the env without it.
+    after a truncation they extrapolate it from their own estimates. With AntMaze's 0 / 1 rewards (HER relabels such
+    an episode's goals as any other's) nothing is the least an agent can get, so the flip is a loss; with -1 / 0
+    rewards it would be the most, and pay for flipping. DiffSubgoal's critics learn from its own 0 / -1 goal-reaching
+    rewards and ignore the termination unless ``failure_terminations=True``, which gives the flip the value of never
+    reaching the goal. Meant for training envs; evaluate on the env without it.
 
     :param env: An AntMaze env (``gymnasium_robotics``' ``AntMaze_*``), its 27-D or 105-D observations
     :param flipped_steps: Steps in a row the ant lies flipped before the episode ends (>= 1; 1, the default, ends it

@@ -147,6 +147,11 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         fitted once when the dataset is first loaded and saved with the model
         (:class:`~sb3_diffsubgoal.diffsubgoal.policies.NormalizedCombinedExtractor`); what ``VecNormalize`` gives SB3's
         SAC+HER. Needs ``offline_dataset``. Default False (the behaviour of the committed benchmarks)
+    :param failure_terminations: Treat the env's terminations without success (``terminated``, no
+        ``info["is_success"]``, e.g. :class:`~sb3_diffsubgoal.common.wrappers.TerminateWhenFlipped`'s flipped ant) as
+        absorbing failures: the SAC critic target bootstraps from -1 / (1 - gamma) there, the value of never reaching
+        the goal, and the intrinsic reward of that transition is -1. False (the default, the paper's): the critics
+        learn from goal reaching alone, as if the env had truncated the episode. Needs ``relabel_reward="goal_reached"``
     :param check_finite: Stop training with :class:`~sb3_diffsubgoal.common.guards.NonFiniteTrainingError` at a NaN
         or infinite loss (checked after every ``train`` call online, every logging interval in pretraining) or
         parameter (every ``parameter_check_interval`` online updates and every pretraining logging interval), naming
@@ -221,6 +226,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         subgoal_seed: int = 0,
         use_subgoals: bool = True,
         normalize_low_level: bool = False,
+        failure_terminations: bool = False,
         check_finite: bool = True,
         _init_setup_model: bool = True,
     ) -> None:
@@ -290,6 +296,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         self.subgoal_seed = subgoal_seed
         self.use_subgoals = use_subgoals
         self.normalize_low_level = normalize_low_level
+        self.failure_terminations = failure_terminations
         self.check_finite = check_finite
         # Saved training state
         self._pretrained = False
@@ -326,6 +333,11 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         self.replay_buffer_kwargs = her_buffer_kwargs(
             self.subgoal_steps, self.goal_threshold, self.online_subgoal_training, self.replay_buffer_kwargs
         )
+        if self.failure_terminations and self.replay_buffer_kwargs["relabel_reward"] != "goal_reached":
+            raise ValueError(
+                "failure_terminations=True reads the buffer's failures, which only relabel_reward='goal_reached' marks; "
+                f"replay_buffer_kwargs has relabel_reward={self.replay_buffer_kwargs['relabel_reward']!r}"
+            )
         self._check_offline_dataset()
         if self.normalize_low_level:
             self._use_normalized_extractor()

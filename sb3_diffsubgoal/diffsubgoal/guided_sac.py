@@ -53,6 +53,7 @@ class GuidedSAC(SAC):
     guidance_coef_end: float
     guidance_decay_steps: int
     online_subgoal_training: bool
+    failure_terminations: bool
 
     def _subgoals_ready(self) -> bool:
         """Whether the high level proposes subgoals (before, the env goal is the subgoal and there is no guidance)."""
@@ -121,6 +122,9 @@ class GuidedSAC(SAC):
             next_actions, next_log_prob = self.actor.action_log_prob(next_observations)
             next_q_values = th.cat(self.critic_target(next_observations, next_actions), dim=1)
             next_q_values = th.min(next_q_values, dim=1, keepdim=True)[0] - ent_coef * next_log_prob.reshape(-1, 1)
+            failed = self._failures(data)
+            if failed is not None:  # an absorbing failure: -1 a step forever, never reaching the goal
+                next_q_values = th.where(failed, th.full_like(next_q_values, -1.0 / (1.0 - self.gamma)), next_q_values)
             target_q_values = rewards + (1 - data.dones) * self.gamma * next_q_values
         current_q_values = self.critic(observations, data.actions)
         critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
@@ -140,6 +144,8 @@ class GuidedSAC(SAC):
             reward_i = data.intrinsic_rewards  # stored at rollout time (see _intrinsic_rewards_at_rollout), else NaN
             if not self._intrinsic_rewards_at_rollout() or reward_i is None or bool(th.isnan(reward_i).any()):
                 reward_i = self._intrinsic_reward(guidance_observations, guidance_next_observations)
+            if failed is not None:  # no progress toward any subgoal from a failure: the lowest intrinsic reward
+                reward_i = th.where(failed.reshape(-1), th.full_like(reward_i, -1.0), reward_i)
             predicted_reward = self.guidance_critic(guidance_observations, data.actions)[0].reshape(-1)
             guidance_loss = guidance_critic_loss(predicted_reward, reward_i)
             self.guidance_critic.optimizer.zero_grad()
@@ -168,6 +174,13 @@ class GuidedSAC(SAC):
             fused_polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
             fused_polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
         return metrics
+
+    def _failures(self, data: GoalReplayBufferSamples) -> th.Tensor | None:
+        """With ``failure_terminations``: the rows (B, 1, bool) where the env ended the episode by a failure; else None."""
+        if not self.failure_terminations:
+            return None
+        assert data.failures is not None, "failure_terminations needs the buffer's failures (relabel_reward='goal_reached')"
+        return data.failures.bool()
 
     def _policy_actions(
         self, observations: dict[str, th.Tensor], guidance_observations: dict[str, th.Tensor] | None
