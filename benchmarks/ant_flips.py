@@ -23,30 +23,25 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.save_util import load_from_pkl
 from train import ALGORITHM_CLASSES, ALGORITHMS, D3RLPY_ALGORITHMS, evaluation_env
 
+from sb3_diffsubgoal.common.evaluation import record_episode
 from sb3_diffsubgoal.envs.ant_waypoint import is_flipped
 
 
 def run_episode(model, env) -> dict:
     """One deterministic episode from the env's next (unseeded) reset: its success and the ant's flips."""
-    observation, _ = env.reset()
-    start_xy = observation["achieved_goal"].copy()
-    state, episode_start, flipped, magnitudes, info, done = None, np.ones(1, dtype=bool), [], [], {}, False
-    flipped_at_reset = bool(is_flipped(observation["observation"]))
-    while not done:
-        action, state = model.predict(observation, state=state, episode_start=episode_start, deterministic=True)
-        magnitudes.append(float(np.abs(action).mean()))
-        observation, _, terminated, truncated, info = env.step(action)
-        flipped.append(bool(is_flipped(observation["observation"])))
-        done, episode_start = terminated or truncated, np.zeros(1, dtype=bool)
+    episode = record_episode(model, env)
+    observations = episode["observations"]
+    flipped = np.array([bool(is_flipped(observation["observation"])) for observation in observations])  # T + 1
+    after_each_step = flipped[1:]
     return {
-        "success": bool(info["is_success"]),
-        "steps": len(flipped),
-        **flip_events(np.array([flipped_at_reset, *flipped[:-1]]), np.array(flipped)),  # before and after each step
-        "first_flip": flipped.index(True) + 1 if any(flipped) else None,
-        "share_flipped": float(np.mean(flipped)),
-        "flipped_at_end": flipped[-1],
-        "mean_abs_action": float(np.mean(magnitudes)),
-        "metres_from_start": float(np.linalg.norm(observation["achieved_goal"] - start_xy)),
+        "success": bool(episode["info"]["is_success"]),
+        "steps": len(after_each_step),
+        **flip_events(flipped[:-1], after_each_step),  # before and after each step
+        "first_flip": int(np.argmax(after_each_step)) + 1 if after_each_step.any() else None,
+        "share_flipped": float(np.mean(after_each_step)),
+        "flipped_at_end": bool(after_each_step[-1]),
+        "mean_abs_action": float(np.mean([np.abs(action).mean() for action in episode["actions"]])),
+        "metres_from_start": float(np.linalg.norm(observations[-1]["achieved_goal"] - observations[0]["achieved_goal"])),
     }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from typing import Any, TypedDict
 
 import gymnasium as gym
@@ -11,6 +12,15 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
 
+class RecordedEpisode(TypedDict):
+    """One deterministic episode of :func:`record_episode`."""
+
+    observations: list[dict[str, np.ndarray]]
+    actions: list[np.ndarray]
+    states: list[Any]
+    info: dict[str, Any]
+
+
 class SubgoalRollout(TypedDict):
     """One recorded episode of :func:`rollout_with_subgoals`."""
 
@@ -18,6 +28,30 @@ class SubgoalRollout(TypedDict):
     subgoals: np.ndarray
     desired_goal: np.ndarray
     success: bool
+
+
+def record_episode(model: BaseAlgorithm, env: gym.Env, seed: int | None = None) -> RecordedEpisode:
+    """
+    Run one deterministic episode of ``model`` in ``env`` (not vectorised) and record it.
+
+    :param model: A trained SB3 model (any; DiffSubgoal's ``predict`` state carries its subgoals)
+    :param env: A gymnasium env with dict observations
+    :param seed: Reset seed (None: the env's next unseeded reset)
+    :return: ``observations``: the T + 1 observations from the reset's to the last step's (copies); ``actions``
+        (T); ``states``: the T states ``predict`` returned with the actions (copies); ``info``: the last step's
+    """
+    observation, _ = env.reset(seed=seed)
+    observations, actions, states = [copy.deepcopy(observation)], [], []
+    state, start, done = None, np.ones(1, dtype=bool), False
+    info: dict[str, Any] = {}
+    while not done:
+        action, state = model.predict(observation, state=state, episode_start=start, deterministic=True)
+        actions.append(np.array(action))
+        states.append(copy.deepcopy(state))
+        observation, _, terminated, truncated, info = env.step(action)
+        observations.append(copy.deepcopy(observation))
+        done, start = terminated or truncated, np.zeros(1, dtype=bool)
+    return {"observations": observations, "actions": actions, "states": states, "info": info}
 
 
 def rollout_with_subgoals(model: BaseAlgorithm, env: gym.Env, seed: int) -> SubgoalRollout:
@@ -32,24 +66,13 @@ def rollout_with_subgoals(model: BaseAlgorithm, env: gym.Env, seed: int) -> Subg
     :return: ``achieved_goals`` (T, G) before each step, ``subgoals`` (T, G), ``desired_goal`` (G,) and ``success``
         (the ``is_success`` or ``success`` entry of the last step's info).
     """
-    observation, _ = env.reset(seed=seed)
-    state, start = None, np.ones(1, dtype=bool)
-    achieved, subgoals, success = [observation["achieved_goal"]], [], False
-    desired_goal = observation["desired_goal"].copy()
-    done = False
-    while not done:
-        action, state = model.predict(observation, state=state, episode_start=start, deterministic=True)
-        assert state is not None, "the model's predict returns no subgoal state"
-        subgoals.append(state[0][0].copy())
-        observation, _, terminated, truncated, info = env.step(action)
-        achieved.append(observation["achieved_goal"])
-        success = bool(info.get("is_success", info.get("success", False)))
-        done, start = terminated or truncated, np.zeros(1, dtype=bool)
+    episode = record_episode(model, env, seed)
+    assert all(state is not None for state in episode["states"]), "the model's predict returns no subgoal state"
     return {
-        "achieved_goals": np.array(achieved[:-1]),
-        "subgoals": np.array(subgoals),
-        "desired_goal": desired_goal,
-        "success": success,
+        "achieved_goals": np.array([observation["achieved_goal"] for observation in episode["observations"][:-1]]),
+        "subgoals": np.array([state[0][0] for state in episode["states"]]),
+        "desired_goal": episode["observations"][0]["desired_goal"],
+        "success": bool(episode["info"].get("is_success", episode["info"].get("success", False))),
     }
 
 
