@@ -11,10 +11,11 @@ import copy
 import inspect
 import types
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import MICRO, make_env
+from helpers import EPISODE_STEPS, MICRO, make_env
 
 import sb3_diffsubgoal.diffsubgoal.guided_sac as guided_sac_module
 import sb3_diffsubgoal.subgoals.trainer as trainer_module
@@ -360,6 +361,42 @@ def test_failure_terminations_are_absorbing_in_both_critics(pretrained, monkeypa
     (_, reward_i), *_ = [record["args"] for record in regressions]
     expected = th.where(failed.reshape(-1), th.full_like(progress, -1.0), 2 * th.sigmoid(progress) - 1)
     th.testing.assert_close(reward_i, expected)
+
+
+class _TerminateEveryOtherEpisode(gym.Wrapper):
+    """Terminates the 1st, 3rd, ... episode at its ``step``-th step without success (as TerminateWhenFlipped would);
+    the others run to the time limit."""
+
+    def __init__(self, env: gym.Env, step: int) -> None:
+        super().__init__(env)
+        self.step_at, self.n_steps, self.n_episodes = step, 0, 0
+
+    def reset(self, **kwargs):
+        self.n_steps, self.n_episodes = 0, self.n_episodes + 1
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self.n_steps += 1
+        fails = self.n_episodes % 2 == 1 and self.n_steps == self.step_at
+        return observation, reward, terminated or fails, truncated, info
+
+
+def test_failed_terminations_reach_the_buffer_from_learn():
+    """
+    An env's termination without success, through SB3's VecEnv and DiffSubgoal's rollout, is recorded as a failure
+    in the buffer row of that step; a time-limit end is not. Catches: the buffer fed the truncation flags, the
+    rollout's infos without the env's, the record one row off.
+    """
+    half = EPISODE_STEPS // 2
+    env = _TerminateEveryOtherEpisode(make_env(), step=half)
+    model = DiffSubgoal("MultiInputPolicy", env, **{**MICRO, "failure_terminations": True}).learn(2 * EPISODE_STEPS)
+    buffer = model.replay_buffer
+    ends = np.flatnonzero(buffer.dones[: 2 * EPISODE_STEPS, 0])
+    # no success in these steps: episodes end at 25 (terminated), 25 + 50 (time limit), 25 + 50 + 25 (terminated)
+    np.testing.assert_array_equal(ends, [half - 1, half + EPISODE_STEPS - 1, 2 * EPISODE_STEPS - 1])
+    np.testing.assert_array_equal(np.flatnonzero(buffer.failed_terminations[: 2 * EPISODE_STEPS, 0]), ends[[0, 2]])
+    assert buffer.timeouts[ends, 0].tolist() == [0, 1, 0]
 
 
 # ---------------------------------------------------------------- 5. no dataset: env goal, then diffusion subgoals
