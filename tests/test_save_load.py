@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch as th
 from helpers import ENV_ID, assert_same, make_env, tiny
+from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
 from sb3_diffsubgoal.datasets import generate_dataset
 from sb3_diffsubgoal.diffsubgoal import DiffSubgoal
@@ -213,6 +214,27 @@ def test_model_saved_mid_offline_phase_continues_it_after_loading(small_dataset,
     loaded.pretrain_steps = 8
     loaded.pretrain()
     assert calls[-1] == (6, 2) and loaded.pretrain_progress == (8, 8)
+
+
+def test_checkpoint_callback_saves_the_offline_phase_and_a_checkpoint_resumes_it(small_dataset, tmp_path):
+    """
+    Every ``CheckpointCallback`` passed to ``learn`` (rl-zoo3's ``--save-freq``) saves the model every ``save_freq``
+    offline updates and at the phase's end; the middle checkpoint holds the models of a phase cut there, and ``learn``
+    from it runs only the rest. Catches: no save, saves at the wrong counts,
+    a checkpoint saved before its updates.
+    """
+    path = small_dataset.save(tmp_path / "offline.npz")
+    model = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=path, **SPLIT_SETTINGS)
+    callbacks = [CheckpointCallback(4, str(tmp_path / "a"), name_prefix="m"), CheckpointCallback(5, str(tmp_path / "b"))]
+    model.learn(1, callback=CallbackList(callbacks))
+    assert sorted(file.name for file in (tmp_path / "a").iterdir()) == ["m_pretrain_4_updates.zip", "m_pretrain_6_updates.zip"]
+    assert sorted(file.name for file in (tmp_path / "b").iterdir()) == ["rl_model_pretrain_6_updates.zip"]
+    cut = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=path, **SPLIT_SETTINGS)
+    cut.pretrain(max_updates=4)
+    middle = DiffSubgoal.load(tmp_path / "a" / "m_pretrain_4_updates.zip", env=make_env())
+    assert middle.pretrain_progress == (4, 6) and th.equal(offline_parameters(middle), offline_parameters(cut))
+    middle.learn(1)  # the 2 updates left (their batches are another random draw than the uninterrupted run's)
+    assert middle.pretrain_progress == (6, 6) and not th.equal(offline_parameters(middle), offline_parameters(cut))
 
 
 def test_offline_phase_cut_short_without_its_data_is_refused(small_dataset, tmp_path):

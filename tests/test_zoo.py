@@ -224,6 +224,8 @@ def test_train_saves_a_loadable_model_with_success_evaluations_and_checkpoints(t
     for steps in (150, 300):
         checkpoint = DiffSubgoal.load(run / f"rl_model_{steps}_steps.zip")
         assert checkpoint.num_timesteps == steps
+    # --save-freq also checkpoints the offline phase (MICRO's 20 updates, fewer than 150: its end only)
+    assert DiffSubgoal.load(run / "rl_model_pretrain_20_updates.zip").pretrain_progress == (20, 20)
     assert (run / "best_model.zip").exists() and (run / "replay_buffer.pkl").exists()
 
 

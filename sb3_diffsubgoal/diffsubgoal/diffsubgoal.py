@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from collections.abc import Sequence
@@ -12,7 +13,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EventCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
@@ -57,6 +58,17 @@ PAPER_SIZES: dict[str, Any] = {
     "batch_size": 1024,
     "policy_kwargs": {"net_arch": [512, 512, 512]},
 }
+
+
+def _callbacks_in(callback: BaseCallback) -> list[BaseCallback]:
+    """``callback`` and every callback inside it (the members of a ``CallbackList``, an ``EventCallback``'s child)."""
+    found = [callback]
+    if isinstance(callback, CallbackList):
+        for member in callback.callbacks:
+            found += _callbacks_in(member)
+    if isinstance(callback, EventCallback) and callback.callback is not None:
+        found += _callbacks_in(callback.callback)
+    return found
 
 
 class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
@@ -451,9 +463,31 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
                 "again, DiffSubgoal.load(path, env, offline_dataset=...)"
             )
         if not self._pretrained and self._n_pretrain_steps() > 0 and has_offline_data:
-            self.pretrain(progress_bar=progress_bar)  # what is left of it
+            self._pretrain_with_checkpoints(result[1], progress_bar)  # what is left of it
             self.start_time = time.time_ns()  # time/fps and time/time_elapsed count the online phase only
         return result
+
+    def _pretrain_with_checkpoints(self, callback: BaseCallback, progress_bar: bool) -> None:
+        """
+        What is left of the offline phase, in which every ``CheckpointCallback`` of ``learn``'s callbacks (rl-zoo3's
+        ``--save-freq``) also saves the model every ``save_freq`` offline updates and at the end of the phase, as
+        ``<name_prefix>_pretrain_<n>_updates.zip``: a run killed there goes on from its newest one
+        (``DiffSubgoal.load(path, env).learn(...)``, or rl-zoo3's ``-i``) instead of pretraining from the start.
+        """
+        checkpoints = [child for child in _callbacks_in(callback) if isinstance(child, CheckpointCallback)]
+        if not checkpoints:
+            self.pretrain(progress_bar=progress_bar)
+            return
+        interval = min(checkpoint.save_freq for checkpoint in checkpoints)
+        while not self._pretrained:
+            self.pretrain(progress_bar=progress_bar, max_updates=interval - self._n_pretrain_updates % interval)
+            done, planned = self.pretrain_progress
+            for checkpoint in checkpoints:
+                if done % checkpoint.save_freq == 0 or done >= planned:
+                    path = os.path.join(checkpoint.save_path, f"{checkpoint.name_prefix}_pretrain_{done}_updates.zip")
+                    self.save(path)
+                    if checkpoint.verbose >= 2:
+                        print(f"Saving model checkpoint to {path}")
 
     def _load_offline_dataset(self) -> bool:
         """
