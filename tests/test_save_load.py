@@ -10,6 +10,7 @@ import torch as th
 from helpers import ENV_ID, assert_same, make_env, tiny
 from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
+from sb3_diffsubgoal.common.checkpoints import latest_pretrain_checkpoint, list_checkpoints
 from sb3_diffsubgoal.datasets import generate_dataset
 from sb3_diffsubgoal.diffsubgoal import DiffSubgoal
 
@@ -229,6 +230,9 @@ def test_checkpoint_callback_saves_the_offline_phase_and_a_checkpoint_resumes_it
     model.learn(1, callback=CallbackList(callbacks))
     assert sorted(file.name for file in (tmp_path / "a").iterdir()) == ["m_pretrain_4_updates.zip", "m_pretrain_6_updates.zip"]
     assert sorted(file.name for file in (tmp_path / "b").iterdir()) == ["rl_model_pretrain_6_updates.zip"]
+    assert latest_pretrain_checkpoint(tmp_path / "a", "m") == str(tmp_path / "a" / "m_pretrain_6_updates.zip")  # not 4
+    assert latest_pretrain_checkpoint(tmp_path / "a") is None and latest_pretrain_checkpoint(tmp_path / "none") is None
+    assert list_checkpoints(tmp_path / "a", "m") == []  # the online checkpoints' helpers do not take them for steps
     cut = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=path, **SPLIT_SETTINGS)
     cut.pretrain(max_updates=4)
     middle = DiffSubgoal.load(tmp_path / "a" / "m_pretrain_4_updates.zip", env=make_env())

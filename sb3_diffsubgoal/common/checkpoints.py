@@ -1,6 +1,7 @@
 """
 Checkpoints to resume a run after a crash: :class:`ResumableCheckpointCallback` (SB3's ``CheckpointCallback`` saving
-between rollouts, so that nothing before a checkpoint is lost) and :func:`latest_checkpoint` (the newest complete one).
+between rollouts, so that nothing before a checkpoint is lost), :func:`latest_checkpoint` (the newest complete one) and
+:func:`latest_pretrain_checkpoint` (the newest of DiffSubgoal's offline phase).
 
 SB3's ``CheckpointCallback`` saves from ``on_step``, which off-policy algorithms call after ``env.step`` but before the
 step's transition is stored: its checkpoint at step ``n`` holds ``num_timesteps == n`` but only ``n - n_envs``
@@ -81,6 +82,23 @@ def latest_checkpoint(
         if (checkpoint.replay_buffer or not replay_buffer) and (checkpoint.vecnormalize or not vecnormalize):
             return checkpoint
     return None
+
+
+def latest_pretrain_checkpoint(folder: str | os.PathLike, name_prefix: str = "rl_model") -> str | None:
+    """
+    The checkpoint of the most offline updates that DiffSubgoal saved for a ``CheckpointCallback`` in its offline
+    phase (``<prefix>_pretrain_<updates>_updates.zip``), for a run killed before its first online checkpoint.
+
+    :param folder: The callback's ``save_path``
+    :param name_prefix: The callback's ``name_prefix``
+    :return: Its path, or None when there is none
+    """
+    pattern = re.compile(rf"^{re.escape(name_prefix)}_pretrain_(\d+)_updates\.zip$")
+    try:
+        matches = [(int(match[1]), name) for name in os.listdir(folder) if (match := pattern.match(name))]
+    except FileNotFoundError:
+        return None
+    return os.path.join(folder, max(matches)[1]) if matches else None
 
 
 class ResumableCheckpointCallback(CheckpointCallback):
