@@ -13,7 +13,7 @@ from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
 from sb3_diffsubgoal.common.trajectories import TrajectoryStore
-from sb3_diffsubgoal.common.utils import flat_dim, goal_reached_by_reward
+from sb3_diffsubgoal.common.utils import flat_dim, goal_reached_by_reward, reported_success
 
 RELABEL_REWARDS = ("env", "goal_reached")
 
@@ -146,12 +146,13 @@ class DiffSubgoalHerReplayBuffer(HerReplayBuffer):
     ) -> None:
         """
         HER's ``add``, which also records whether each env's episode ended here by a failed termination: ``done``,
-        not a truncation (``infos[i]["TimeLimit.truncated"]``) and no success (``infos[i]["is_success"]`` or
-        ``["success"]``), e.g. :class:`~sb3_diffsubgoal.common.wrappers.TerminateWhenFlipped`'s flipped ant.
+        not a truncation (``infos[i]["TimeLimit.truncated"]``) and no success reported (``is_success``, ``success`` or
+        ``goal_achieved``: :func:`~sb3_diffsubgoal.common.utils.reported_success`), e.g.
+        :class:`~sb3_diffsubgoal.common.wrappers.TerminateWhenFlipped`'s flipped ant.
         """
         self.intrinsic_rewards[self.pos] = np.nan  # a new transition has none yet
         self.failed_terminations[self.pos] = [
-            bool(ended) and not info.get("TimeLimit.truncated", False) and not info.get("is_success", info.get("success"))
+            bool(ended) and not info.get("TimeLimit.truncated", False) and not reported_success(info)
             for ended, info in zip(done, infos, strict=True)
         ]
         overwrites_episode = bool(self.ep_length[self.pos].any())  # HER then forgets that episode

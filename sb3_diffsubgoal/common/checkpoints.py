@@ -84,6 +84,11 @@ def latest_checkpoint(
     return None
 
 
+def pretrain_checkpoint_name(name_prefix: str, updates: int) -> str:
+    """The file name of DiffSubgoal's offline-phase checkpoint after ``updates`` offline updates."""
+    return f"{name_prefix}_pretrain_{updates}_updates.zip"
+
+
 def latest_pretrain_checkpoint(folder: str | os.PathLike, name_prefix: str = "rl_model") -> str | None:
     """
     The checkpoint of the most offline updates that DiffSubgoal saved for a ``CheckpointCallback`` in its offline
@@ -93,7 +98,7 @@ def latest_pretrain_checkpoint(folder: str | os.PathLike, name_prefix: str = "rl
     :param name_prefix: The callback's ``name_prefix``
     :return: Its path, or None when there is none
     """
-    pattern = re.compile(rf"^{re.escape(name_prefix)}_pretrain_(\d+)_updates\.zip$")
+    pattern = re.compile(rf"^{re.escape(name_prefix)}_pretrain_(\d+)_updates\.zip$")  # pretrain_checkpoint_name's
     try:
         matches = [(int(match[1]), name) for name in os.listdir(folder) if (match := pattern.match(name))]
     except FileNotFoundError:

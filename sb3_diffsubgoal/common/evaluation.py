@@ -11,6 +11,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_diffsubgoal.common.utils import reported_success
+
 
 class RecordedEpisode(TypedDict):
     """One deterministic episode of :func:`record_episode`."""
@@ -64,7 +66,7 @@ def rollout_with_subgoals(model: BaseAlgorithm, env: gym.Env, seed: int) -> Subg
     :param env: A goal env (not vectorised) with ``achieved_goal`` and ``desired_goal`` observations.
     :param seed: Reset seed.
     :return: ``achieved_goals`` (T, G) before each step, ``subgoals`` (T, G), ``desired_goal`` (G,) and ``success``
-        (the ``is_success`` or ``success`` entry of the last step's info).
+        (what the last step's info reports, :func:`~sb3_diffsubgoal.common.utils.reported_success`).
     """
     episode = record_episode(model, env, seed)
     assert all(state is not None for state in episode["states"]), "the model's predict returns no subgoal state"
@@ -72,7 +74,7 @@ def rollout_with_subgoals(model: BaseAlgorithm, env: gym.Env, seed: int) -> Subg
         "achieved_goals": np.array([observation["achieved_goal"] for observation in episode["observations"][:-1]]),
         "subgoals": np.array([state[0][0] for state in episode["states"]]),
         "desired_goal": episode["observations"][0]["desired_goal"],
-        "success": bool(episode["info"].get("is_success", episode["info"].get("success", False))),
+        "success": bool(reported_success(episode["info"])),
     }
 
 

@@ -170,3 +170,21 @@ def goal_reached_by_reward(
     """
     reward = np.asarray(compute_reward(achieved_goal, desired_goal, infos), dtype=np.float64)
     return np.isclose(reward, np.asarray(compute_reward(desired_goal, desired_goal, infos), dtype=np.float64))
+
+
+# The info keys envs report success under besides SB3's ``is_success``: PointMaze, AntMaze, metaworld, OGBench
+# ("success"), the kitchen ("goal_achieved")
+SUCCESS_KEYS = ("success", "goal_achieved")
+
+
+def reported_success(info: Mapping[str, Any]) -> bool | None:
+    """
+    The success a step's info reports: ``info["is_success"]``, else the first of :data:`SUCCESS_KEYS` it has.
+
+    :param info: One step's info dict
+    :return: The success, or None when the info reports none
+    """
+    for key in ("is_success", *SUCCESS_KEYS):
+        if key in info:
+            return bool(info[key])
+    return None

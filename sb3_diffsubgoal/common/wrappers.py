@@ -13,11 +13,10 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, is_vecenv_wrapped
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
+from sb3_diffsubgoal.common.utils import reported_success
 from sb3_diffsubgoal.datasets import dataset_env_kwargs
 from sb3_diffsubgoal.envs import register_robotics_envs
 from sb3_diffsubgoal.envs.ant_waypoint import is_flipped
-
-SUCCESS_KEYS = ("success", "goal_achieved")
 
 
 def copy_success_key(info: dict[str, Any]) -> dict[str, Any]:
@@ -28,11 +27,9 @@ def copy_success_key(info: dict[str, Any]) -> dict[str, Any]:
     :param info: One step's info dict (modified in place)
     :return: The same dict
     """
-    if "is_success" not in info:
-        for key in SUCCESS_KEYS:
-            if key in info:
-                info["is_success"] = bool(info[key])
-                break
+    success = reported_success(info)
+    if "is_success" not in info and success is not None:
+        info["is_success"] = success
     return info
 
 

@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv, is_vecenv_wrapped
 
 from sb3_diffsubgoal.common.atomic import AtomicSaves
 from sb3_diffsubgoal.common.buffers import DiffSubgoalHerReplayBuffer
+from sb3_diffsubgoal.common.checkpoints import pretrain_checkpoint_name
 from sb3_diffsubgoal.common.deferred_buffer import ReplayBufferOnLearn
 from sb3_diffsubgoal.common.guards import check_finite_parameters
 from sb3_diffsubgoal.common.metrics import TrainingMetrics
@@ -484,7 +485,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
             done, planned = self.pretrain_progress
             for checkpoint in checkpoints:
                 if done % checkpoint.save_freq == 0 or done >= planned:
-                    path = os.path.join(checkpoint.save_path, f"{checkpoint.name_prefix}_pretrain_{done}_updates.zip")
+                    path = os.path.join(checkpoint.save_path, pretrain_checkpoint_name(checkpoint.name_prefix, done))
                     self.save(path)
                     if checkpoint.verbose >= 2:
                         print(f"Saving model checkpoint to {path}")
