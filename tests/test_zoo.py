@@ -278,6 +278,34 @@ def test_continue_training_reloads_the_replay_buffer(trained, capsys):
     assert model.replay_buffer.size() >= 300  # the first run's transitions too
 
 
+def pretrain_checkpoints(run: Path) -> dict[int, tuple[int, int]]:
+    """The offline-phase checkpoints of a zoo run folder: ``{updates in the name: the model's pretrain_progress}``."""
+    found = {}
+    for path in run.glob("rl_model_pretrain_*_updates.zip"):
+        updates = int(path.name.removeprefix("rl_model_pretrain_").removesuffix("_updates.zip"))
+        found[updates] = DiffSubgoal.load(path).pretrain_progress
+    return found
+
+
+def test_continue_from_an_offline_phase_checkpoint_runs_only_the_updates_left(cache_dir, tmp_path):
+    """``-i rl_model_pretrain_<n>_updates.zip`` (a run cut while pretraining) does the updates after n, then goes online."""
+    from sb3_diffsubgoal import zoo
+
+    config = write_yaml(tmp_path / "tiny.yml", TINY_SECTION)
+    logs = tmp_path / "logs"
+    arguments = ["--env", ENV_ID, "-conf", config, "-f", str(logs), "--seed", "0", "-n", "100", "-params", "pretrain_steps:40"]
+    zoo.main(["train", *arguments, "--save-freq", "15"])
+    first = logs / "diffsubgoal" / f"{ENV_ID}_1"
+    assert pretrain_checkpoints(first) == {15: (15, 40), 30: (30, 40), 40: (40, 40)}
+
+    zoo.main(["train", *arguments, "--save-freq", "10", "-i", str(first / "rl_model_pretrain_15_updates.zip")])
+    second = logs / "diffsubgoal" / f"{ENV_ID}_2"
+    # From 15 updates on: saves at 20, 30 and the end (a second phase from 0 would also save at 10)
+    assert pretrain_checkpoints(second) == {20: (20, 40), 30: (30, 40), 40: (40, 40)}
+    model = DiffSubgoal.load(second / f"{ENV_ID}.zip")
+    assert model.pretrain_progress == (40, 40) and model.num_timesteps == 100
+
+
 def test_docs_list_every_packaged_section():
     from sb3_diffsubgoal import zoo
 
