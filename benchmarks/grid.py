@@ -268,6 +268,16 @@ GRIDS = {
         seeds=(0, 1, 2),
         variants=(("normalized_gamma095_lr1e-3", algo_kwargs_argument(FETCHREACH_TUNED)),),
     ),
+    # FetchPickAndPlace at a session's compute (40k online steps of ENV_SETTINGS' 200k) with the shipped FetchReach
+    # settings (FETCHREACH_TUNED): SB3's defaults left every SAC variant at the floor of FetchReach. Its SB3 SAC+HER is
+    # rl-zoo3's FetchReach recipe through benchmarks/zoo_recipe.py (benchmarks/zoo/sac_her_normalized_fetchpickandplace.yml)
+    "fetchpickandplace_tuned": Grid(
+        envs=("FetchPickAndPlace-v4",),
+        algos=("diffsubgoal",),
+        seeds=(0, 1, 2),
+        cell_args="--steps 40000 --eval-freq 10000",
+        variants=(("normalized_gamma095_lr1e-3", algo_kwargs_argument(FETCHREACH_TUNED)),),
+    ),
     # DiffSubgoal's low level with inputs normalised by the dataset's statistics (normalize_low_level) on FetchReach,
     # where SB3's SAC+HER needs VecNormalize (rl-zoo3's recipe; benchmarks/zoo): against the paper-envs cells
     "fetchreach_normalized": Grid(
