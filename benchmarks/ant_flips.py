@@ -14,14 +14,13 @@ flipped.
 from __future__ import annotations
 
 import argparse
-import sys
 
 import numpy as np
 import torch as th
-from provenance import add_provenance_argument, provenance, write_json
+from model_episodes import add_model_arguments, replay_and_write
 from stable_baselines3 import SAC
 from stable_baselines3.common.save_util import load_from_pkl
-from train import ALGORITHM_CLASSES, ALGORITHMS, D3RLPY_ALGORITHMS, evaluation_env
+from train import ALGORITHM_CLASSES, evaluation_env
 
 from sb3_diffsubgoal.common.evaluation import record_episode
 from sb3_diffsubgoal.envs.ant_waypoint import is_flipped
@@ -138,41 +137,26 @@ def guidance_reward_around_flips(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", required=True, help="a trained model zip")
-    sb3_models = [algo for algo in ALGORITHMS if algo not in D3RLPY_ALGORITHMS]
-    parser.add_argument("--algo", default="diffsubgoal", choices=sb3_models, help="its train.py algorithm")
-    parser.add_argument("--env", required=True, help="an AntMaze env id")
-    parser.add_argument("--seed", type=int, default=0, help="the cell's seed: episodes are reset from 10_000 + seed")
-    parser.add_argument("--episodes", type=int, default=50)
+    add_model_arguments(parser, env_help="an AntMaze env id")
     parser.add_argument("--action-scale", type=float, default=1.0, help="the cell's --action-scale (ScaleAction)")
     parser.add_argument("--replay-buffer", default=None, help="the model's saved replay buffer (its training steps)")
-    parser.add_argument("--output", required=True)
-    add_provenance_argument(parser)
     parser.set_defaults(goal_cell=None)  # the cells' random goals
     args = parser.parse_args()
     if not args.env.startswith("AntMaze"):
         parser.error(f"--env must be an AntMaze env (an ant that can flip), got {args.env}")
-    th.set_num_threads(1)
-    run_provenance = provenance(sys.orig_argv, other_load=args.other_load)
     env = evaluation_env(args)  # benchmarks/train.py's evaluation env
     model = ALGORITHM_CLASSES.get(args.algo, SAC).load(args.model, env=env, device="cpu")  # HER needs the env
-    env.reset(seed=10_000 + args.seed)
-    episodes = [run_episode(model, env) for _ in range(args.episodes)]
-    result = {
-        "env": args.env,
-        "model_algo": args.algo,  # (not "algo": report.py reads files with "algo" and "env" as training runs)
-        "seed": args.seed,
-        "action_scale": args.action_scale,
-        "model_steps": int(model.num_timesteps),
-        **summarise(episodes),
-        "entropy_coefficient": entropy_coefficient(model),
-        "training_steps": training_steps_flipped(args.replay_buffer) if args.replay_buffer else None,
-        "episodes": episodes,
-        "args": vars(args),
-        "provenance": run_provenance,
-    }
-    print({key: value for key, value in result.items() if key not in ("episodes", "args", "provenance")})
-    write_json(args.output, result)
+    replay_and_write(
+        args,
+        model,
+        env,
+        run_episode,
+        summarise,
+        model_algo=args.algo,
+        action_scale=args.action_scale,
+        entropy_coefficient=entropy_coefficient(model),
+        training_steps=training_steps_flipped(args.replay_buffer) if args.replay_buffer else None,
+    )
 
 
 if __name__ == "__main__":

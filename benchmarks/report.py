@@ -699,6 +699,24 @@ def table_guidance_around_flips(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def table_object_motion(results: list[dict]) -> str:
+    """One row per ``benchmarks/object_motion.py`` file: did the Fetch agent move the object in its evaluation episodes."""
+    lines = [
+        "| algorithm | env | seed | online steps | episodes | success | goal met at the reset | object moved > 2 cm |"
+        " object lifted > 2 cm | median closest gripper-object distance (cm) | provenance |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for result in sorted(results, key=lambda result: (label_order(result["model_algo"]), result["seed"])):
+        algo = result["model_algo"]
+        lines.append(
+            f"| {LABELS.get(algo, algo)} | {result['env']} | {result['seed']} | {result['model_steps']:,} |"
+            f" {len(result['episodes'])} | {result['success_rate']:.2f} | {result['met_at_reset']:.2f} |"
+            f" {result['episodes_object_moved']:.2f} | {result['episodes_object_lifted']:.2f} |"
+            f" {100 * result['median_closest_gripper_to_object']:.1f} | {provenance_cell(result.get('provenance'))} |"
+        )
+    return "\n".join(lines)
+
+
 # section name: (result file glob, renderer) for results that are not training runs
 OTHER_SECTIONS = {
     "timing": ("timing_*.json", table_timing),
@@ -725,6 +743,8 @@ OTHER_TABLES = {
     "ant_flips": ("antmaze*/ant_flips_*.json", table_ant_flips),
     # what DiffSubgoal's stored guidance rewards paid around its ants' flips (ant_flips.py --replay-buffer)
     "ant_flips_guidance": ("antmaze*/ant_flips_*.json", table_guidance_around_flips),
+    # whether FetchPickAndPlace agents touched the object (benchmarks/object_motion.py on the cells' final models)
+    "object_motion": ("fetchpickandplace/object_motion_*.json", table_object_motion),
 }
 
 
@@ -869,6 +889,7 @@ COMPARISONS = {
     "no_subgoals": "fetchreach_no_subgoals",
     "maze": "pointmaze_large",
     "ultra": "pointmaze_ultra",
+    "pick_and_place": "fetchpickandplace",
 }
 
 # Re-runs of committed runs with newer code: section name -> results subfolder

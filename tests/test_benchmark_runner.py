@@ -557,3 +557,66 @@ def test_ant_flips_runs_a_saved_her_model_at_its_action_scale(tmp_path: Path) ->
     training = result["training_steps"]  # 20 random steps from upright: the buffer's transitions, none flipped
     assert training == {"online_transitions": 20, "share_flipped": 0.0, "flips_per_1000_upright_steps": 0.0,
                         "guidance_reward": None}  # SB3 SAC+HER: no guidance rewards stored  # fmt: skip
+
+
+def test_object_motion_tells_a_moved_object_from_one_left_alone() -> None:
+    """``object_motion``: an object shifted 5 cm along x and lifted 3 cm at the first step is moved and lifted."""
+    import mujoco
+
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+
+    object_motion = import_benchmark_script("object_motion")
+    env = make_goal_env("FetchPickAndPlace-v4", ends_at_goal=True, max_episode_steps=5)
+
+    class ShiftsTheObject:  # the model's place: moves the object once, then holds the gripper still
+        def predict(self, observation, state=None, episode_start=None, deterministic=False):
+            if episode_start[0]:
+                fetch = env.unwrapped
+                fetch.data.joint("object0:joint").qpos[[0, 2]] += [0.05, 0.03]
+                mujoco.mj_forward(fetch.model, fetch.data)
+            return np.zeros(4), state
+
+    class HoldsStill:
+        def predict(self, observation, state=None, episode_start=None, deterministic=False):
+            return np.zeros(4), state
+
+    env.reset(seed=0)
+    shifted, left = object_motion.run_episode(ShiftsTheObject(), env), object_motion.run_episode(HoldsStill(), env)
+    assert shifted["largest_object_shift"] > 0.05 and shifted["highest_object_lift"] > 0.02  # lifted, then falling
+    assert left["largest_object_shift"] < 0.005 and left["highest_object_lift"] < 0.005
+    assert 0.0 < left["closest_gripper_to_object"] < 0.5  # the gripper starts above the table, away from the object
+    summary = object_motion.summarise([shifted, left])
+    assert summary["episodes_object_moved"] == 0.5 and summary["episodes_object_lifted"] == 0.5
+    assert summary["success_rate"] == float(shifted["success"] + left["success"]) / 2
+
+
+def test_object_motion_runs_a_model_trained_under_vecnormalize(tmp_path: Path) -> None:
+    """``object_motion.py --vecnormalize``: the saved statistics normalise the raw observations the model predicts from."""
+    from stable_baselines3 import SAC, HerReplayBuffer
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+
+    object_motion = import_benchmark_script("object_motion")
+    venv = VecNormalize(DummyVecEnv([lambda: make_goal_env("FetchPickAndPlace-v4", ends_at_goal=True)]), norm_reward=False)
+    model = SAC("MultiInputPolicy", venv, replay_buffer_class=HerReplayBuffer, buffer_size=1000, learning_starts=100,
+                policy_kwargs=dict(net_arch=[16]), batch_size=8, seed=0, device="cpu")  # fmt: skip
+    model.learn(60)
+    model.save(tmp_path / "model.zip")
+    venv.save(tmp_path / "vecnormalize.pkl")
+    wrapped = object_motion.NormalizedInputs(model, venv)
+    venv.training = False
+    observation = venv.get_original_obs()
+    action = wrapped.predict(observation, deterministic=True)[0]
+    assert np.allclose(action, model.predict(venv.normalize_obs(observation), deterministic=True)[0])
+    assert not np.allclose(action, model.predict(observation, deterministic=True)[0])  # raw inputs: another action
+    output = tmp_path / "motion.json"
+    command = [sys.executable, str(REPO / "benchmarks" / "object_motion.py"), "--model", str(tmp_path / "model.zip"),
+               "--algo", "sac_her", "--name", "sac_her_zoo_recipe_normalized", "--vecnormalize",
+               str(tmp_path / "vecnormalize.pkl"), "--env", "FetchPickAndPlace-v4", "--episodes", "1",
+               "--output", str(output)]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(output.read_text())
+    assert result["model_algo"] == "sac_her_zoo_recipe_normalized" and result["model_steps"] == 60
+    assert len(result["episodes"]) == 1 and set(result["episodes"][0]) >= {"success", "largest_object_shift"}

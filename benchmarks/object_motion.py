@@ -1,0 +1,98 @@
+"""
+Does a trained Fetch manipulation agent move the object at all? FetchPickAndPlace counts an episode a success when
+the object ends within 5 cm of the goal, and a few goals are that close to the object's start, so a policy that
+never touches the object still scores a few per cent. The model (a ``benchmarks/train.py`` cell's checkpoint, or an
+rl-zoo3 run's model with its ``vecnormalize.pkl``) runs the episodes of that cell's evaluations (one reset with
+``10_000 + seed``, then unseeded resets) deterministically; per episode: success, whether the goal was met at the
+reset already, how close the gripper came to the object, and how far the object was pushed and lifted.
+
+    python benchmarks/object_motion.py --model <results>/checkpoints/FetchPickAndPlace-v4_diffsubgoal_seed0/model.zip \
+        --env FetchPickAndPlace-v4 --seed 0 --output <results>/object_motion_FetchPickAndPlace-v4_diffsubgoal_seed0.json
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from model_episodes import add_model_arguments, replay_and_write
+from stable_baselines3 import SAC
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from train import ALGORITHM_CLASSES, evaluation_env
+
+from sb3_diffsubgoal.common.evaluation import record_episode
+from sb3_diffsubgoal.common.utils import reported_success
+
+# Fetch's observation: gripper position (0:3), object position (3:6), ...; its success radius
+GRIPPER, OBJECT = slice(0, 3), slice(3, 6)
+SUCCESS_RADIUS = 0.05
+MOVED = 0.02  # metres: an object pushed or lifted by more than this was touched
+
+
+class NormalizedInputs:
+    """A model trained under ``VecNormalize``, predicting from raw observations with its saved statistics."""
+
+    def __init__(self, model, statistics: VecNormalize) -> None:
+        self.model, self.statistics = model, statistics
+        self.num_timesteps = model.num_timesteps
+
+    def predict(self, observation, **kwargs):
+        return self.model.predict(self.statistics.normalize_obs(observation), **kwargs)
+
+
+def run_episode(model, env) -> dict:
+    """One deterministic episode from the env's next (unseeded) reset: its success and what happened to the object."""
+    episode = record_episode(model, env)
+    observations = np.array([observation["observation"] for observation in episode["observations"]])
+    goal = episode["observations"][0]["desired_goal"]
+    start = observations[0, OBJECT]
+    shift = np.linalg.norm(observations[:, OBJECT] - start, axis=1)
+    return {
+        "success": reported_success(episode["info"]),
+        "met_at_reset": bool(np.linalg.norm(start - goal) < SUCCESS_RADIUS),
+        "closest_gripper_to_object": float(np.min(np.linalg.norm(observations[:, GRIPPER] - observations[:, OBJECT], axis=1))),
+        "largest_object_shift": float(shift.max()),
+        "highest_object_lift": float(np.max(observations[:, OBJECT][:, 2] - start[2])),
+        "goal_in_the_air": bool(goal[2] - start[2] > SUCCESS_RADIUS),
+    }
+
+
+def summarise(episodes: list[dict]) -> dict:
+    def share(key: str, threshold: float | None = None) -> float:
+        values = [episode[key] > threshold if threshold is not None else episode[key] for episode in episodes]
+        return float(np.mean(values))
+
+    return {
+        "success_rate": share("success"),
+        "met_at_reset": share("met_at_reset"),
+        "episodes_object_moved": share("largest_object_shift", MOVED),
+        "episodes_object_lifted": share("highest_object_lift", MOVED),
+        "median_closest_gripper_to_object": float(np.median([episode["closest_gripper_to_object"] for episode in episodes])),
+        "goal_in_the_air": share("goal_in_the_air"),
+    }
+
+
+def load_model(args: argparse.Namespace, env):
+    model = ALGORITHM_CLASSES.get(args.algo, SAC).load(args.model, env=env, device="cpu")  # HER needs the env
+    if args.vecnormalize is None:
+        return model
+    statistics = VecNormalize.load(args.vecnormalize, DummyVecEnv([lambda: env]))
+    statistics.training = False
+    return NormalizedInputs(model, statistics)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_model_arguments(parser, env_help="a Fetch env id with an object")
+    parser.add_argument("--name", default=None, help="the result's name for the model (default: --algo)")
+    parser.add_argument("--vecnormalize", default=None, help="the VecNormalize statistics the model trained under")
+    parser.set_defaults(goal_cell=None, action_scale=1.0)  # train.py's evaluation env without maze options
+    args = parser.parse_args()
+    if not args.env.startswith(("FetchPickAndPlace", "FetchPush", "FetchSlide")):
+        parser.error(f"--env must be a Fetch env with an object, got {args.env}")
+    env = evaluation_env(args)
+    replay_and_write(args, load_model(args, env), env, run_episode, summarise, model_algo=args.name or args.algo)
+
+
+if __name__ == "__main__":
+    main()
