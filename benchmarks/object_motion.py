@@ -54,6 +54,23 @@ def run_episode(model, env) -> dict:
         "largest_object_shift": float(shift.max()),
         "highest_object_lift": float(np.max(observations[:, OBJECT][:, 2] - start[2])),
         "goal_in_the_air": bool(goal[2] - start[2] > SUCCESS_RADIUS),
+        **subgoals_asked(episode),
+    }
+
+
+def subgoals_asked(episode: dict) -> dict:
+    """
+    How far from the object (the achieved goal) the subgoal pursued at each step of a DiffSubgoal episode (whose
+    ``predict`` state is ``(subgoals, steps since proposal)``) asked it to go: the median, and the share of steps whose
+    subgoal was met already (within the success radius: nothing asked of the low level). None for models without subgoals.
+    """
+    if any(state is None for state in episode["states"]):
+        return {"median_subgoal_distance": None, "share_of_steps_subgoal_met": None}
+    achieved = np.array([observation["achieved_goal"] for observation in episode["observations"][:-1]])
+    distances = np.linalg.norm(np.array([state[0][0] for state in episode["states"]]) - achieved, axis=1)
+    return {
+        "median_subgoal_distance": float(np.median(distances)),
+        "share_of_steps_subgoal_met": float(np.mean(distances < SUCCESS_RADIUS)),
     }
 
 
@@ -69,6 +86,10 @@ def summarise(episodes: list[dict]) -> dict:
         "episodes_object_lifted": share("highest_object_lift", MOVED),
         "median_closest_gripper_to_object": float(np.median([episode["closest_gripper_to_object"] for episode in episodes])),
         "goal_in_the_air": share("goal_in_the_air"),
+        **{
+            key: None if episodes[0][key] is None else float(aggregate([episode[key] for episode in episodes]))
+            for key, aggregate in (("share_of_steps_subgoal_met", np.mean), ("median_subgoal_distance", np.median))
+        },
     }
 
 

@@ -703,16 +703,18 @@ def table_object_motion(results: list[dict]) -> str:
     """One row per ``benchmarks/object_motion.py`` file: did the Fetch agent move the object in its evaluation episodes."""
     lines = [
         "| algorithm | env | seed | online steps | episodes | success | goal met at the reset | object moved > 2 cm |"
-        " object lifted > 2 cm | median closest gripper-object distance (cm) | provenance |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        " object lifted > 2 cm | median closest gripper-object distance (cm) | steps whose subgoal was met already |"
+        " median subgoal distance from the object (cm) | provenance |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for result in sorted(results, key=lambda result: (label_order(result["model_algo"]), result["seed"])):
-        algo = result["model_algo"]
+        algo, met, distance = result["model_algo"], result["share_of_steps_subgoal_met"], result["median_subgoal_distance"]
         lines.append(
             f"| {LABELS.get(algo, algo)} | {result['env']} | {result['seed']} | {result['model_steps']:,} |"
             f" {len(result['episodes'])} | {result['success_rate']:.2f} | {result['met_at_reset']:.2f} |"
             f" {result['episodes_object_moved']:.2f} | {result['episodes_object_lifted']:.2f} |"
-            f" {100 * result['median_closest_gripper_to_object']:.1f} | {provenance_cell(result.get('provenance'))} |"
+            f" {100 * result['median_closest_gripper_to_object']:.1f} | {'-' if met is None else f'{met:.2f}'} |"
+            f" {'-' if distance is None else f'{100 * distance:.1f}'} | {provenance_cell(result.get('provenance'))} |"
         )
     return "\n".join(lines)
 

@@ -580,14 +580,24 @@ def test_object_motion_tells_a_moved_object_from_one_left_alone() -> None:
         def predict(self, observation, state=None, episode_start=None, deterministic=False):
             return np.zeros(4), state
 
+    class AsksForAShift(HoldsStill):  # DiffSubgoal's place: a subgoal 10 cm from the object, then one at it
+        def predict(self, observation, state=None, episode_start=None, deterministic=False):
+            offset = [0.1, 0.0, 0.0] if episode_start[0] else [0.0, 0.0, 0.01]
+            return np.zeros(4), (observation["achieved_goal"][None] + offset, np.zeros(1, dtype=int))
+
     env.reset(seed=0)
     shifted, left = object_motion.run_episode(ShiftsTheObject(), env), object_motion.run_episode(HoldsStill(), env)
     assert shifted["largest_object_shift"] > 0.05 and shifted["highest_object_lift"] > 0.02  # lifted, then falling
     assert left["largest_object_shift"] < 0.005 and left["highest_object_lift"] < 0.005
     assert 0.0 < left["closest_gripper_to_object"] < 0.5  # the gripper starts above the table, away from the object
+    assert left["share_of_steps_subgoal_met"] is None and left["median_subgoal_distance"] is None  # no subgoals
     summary = object_motion.summarise([shifted, left])
     assert summary["episodes_object_moved"] == 0.5 and summary["episodes_object_lifted"] == 0.5
     assert summary["success_rate"] == float(shifted["success"] + left["success"]) / 2
+    asked = object_motion.run_episode(AsksForAShift(), env)  # 5 steps: 1 subgoal 10 cm away, 4 within 1 cm
+    assert asked["share_of_steps_subgoal_met"] == pytest.approx(0.8)
+    assert asked["median_subgoal_distance"] == pytest.approx(0.01, abs=1e-3)
+    assert object_motion.summarise([asked])["share_of_steps_subgoal_met"] == pytest.approx(0.8)
 
 
 def test_object_motion_runs_a_model_trained_under_vecnormalize(tmp_path: Path) -> None:

@@ -333,3 +333,17 @@ def test_the_ant_flips_table_reads_ant_flips_files():
     rows = report.table_guidance_around_flips([flips, never]).splitlines()[2:]
     model = "`checkpoints/AntMaze_UMaze-v5_diffsubgoal_seed0/model.zip`"
     assert rows == [f"| {model} | 1 | 75,000 | +0.028 | +0.077 | +0.100 | -0.041 | 75,000 |"]
+
+
+def test_the_object_motion_table_reads_object_motion_files():
+    """``object_motion.py``'s files: a row per model, DiffSubgoal's first; "-" for a model without subgoals."""
+    common = {"env": "FetchPickAndPlace-v4", "seed": 1, "model_steps": 40_000, "episodes": [{}] * 50, "met_at_reset": 0.04}
+    common.update(success_rate=0.06, episodes_object_moved=0.3, episodes_object_lifted=0.1)
+    common["median_closest_gripper_to_object"] = 0.0512
+    sac = {**common, "model_algo": "sac_her_zoo_recipe_normalized", "share_of_steps_subgoal_met": None}
+    diffsubgoal = {**common, "model_algo": "diffsubgoal", "share_of_steps_subgoal_met": 0.9, "median_subgoal_distance": 0.012}
+    _, _, first, second = report.table_object_motion([{**sac, "median_subgoal_distance": None}, diffsubgoal]).splitlines()
+    assert first.startswith("| DiffSubgoal | FetchPickAndPlace-v4 | 1 | 40,000 | 50 | 0.06 | 0.04 | 0.30 | 0.10 | 5.1")
+    assert "| 5.1 | 0.90 | 1.2 |" in first
+    assert second.startswith("| SB3 SAC+HER, rl-zoo3's FetchReach recipe (VecNormalize, 2x256) | FetchPickAndPlace-v4 | 1 |")
+    assert "| 5.1 | - | - |" in second
