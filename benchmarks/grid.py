@@ -278,6 +278,15 @@ GRIDS = {
         cell_args="--steps 40000 --eval-freq 10000",
         variants=(("normalized_gamma095_lr1e-3", algo_kwargs_argument(FETCHREACH_TUNED)),),
     ),
+    # The paper-envs baselines of that comparison: SB3 SAC (no HER) and SAC+HER+RND with rl-zoo3's FetchReach gamma and
+    # learning rate (raw inputs: the harness has no VecNormalize), the same budget and seeds
+    "fetchpickandplace_baselines": Grid(
+        envs=("FetchPickAndPlace-v4",),
+        algos=("sac", "sac_her_rnd"),
+        seeds=(0, 1, 2),
+        cell_args="--steps 40000 --eval-freq 10000",
+        variants=(("gamma095_lr1e-3", algo_kwargs_argument({"gamma": 0.95, "learning_rate": 0.001})),),
+    ),
     # DiffSubgoal's low level with inputs normalised by the dataset's statistics (normalize_low_level) on FetchReach,
     # where SB3's SAC+HER needs VecNormalize (rl-zoo3's recipe; benchmarks/zoo): against the paper-envs cells
     "fetchreach_normalized": Grid(
