@@ -17,6 +17,7 @@ import argparse
 import numpy as np
 from model_episodes import add_model_arguments, replay_and_write
 from stable_baselines3 import SAC
+from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from train import ALGORITHM_CLASSES, evaluation_env
 
@@ -27,6 +28,7 @@ from sb3_diffsubgoal.common.utils import reported_success
 GRIPPER, OBJECT = slice(0, 3), slice(3, 6)
 SUCCESS_RADIUS = 0.05
 MOVED = 0.02  # metres: an object pushed or lifted by more than this was touched
+DISTANCE_BANDS = ((0.0, 0.05), (0.05, 0.1), (0.1, 0.2), (0.2, float("inf")))  # gripper to object, metres
 
 
 class NormalizedInputs:
@@ -93,6 +95,53 @@ def summarise(episodes: list[dict]) -> dict:
     }
 
 
+def guidance_and_approach(path: str) -> dict:
+    """
+    What DiffSubgoal's guidance reward r_i = 2 sigma(V(s', g_sub) - V(s, g_sub)) - 1 (as stored with each online
+    transition of a saved replay buffer, whose ``desired_goal`` is the subgoal pursued) paid for moving the gripper
+    towards the object: the share of the transitions whose subgoal was met already, r_i's mean on those and the
+    others, on steps that brought the gripper more than 5 mm nearer the object and on steps that took it more than
+    5 mm away, and by the gripper's distance from the object, the correlation of r_i with the distance it closed.
+    """
+    buffer = load_from_pkl(path)
+    n_rows = buffer.buffer_size if buffer.full else buffer.pos
+
+    def rows(observations: dict, key: str) -> np.ndarray:
+        return observations[key][:n_rows].reshape(-1, observations[key].shape[-1])
+
+    before, after = rows(buffer.observations, "observation"), rows(buffer.next_observations, "observation")
+    subgoal_met = np.linalg.norm(
+        rows(buffer.observations, "desired_goal") - rows(buffer.observations, "achieved_goal"), axis=1
+    )
+    subgoal_met = subgoal_met < SUCCESS_RADIUS
+    reward = buffer.intrinsic_rewards[:n_rows].ravel()
+    distance = np.linalg.norm(before[:, GRIPPER] - before[:, OBJECT], axis=1)
+    closed = distance - np.linalg.norm(after[:, GRIPPER] - after[:, OBJECT], axis=1)
+    stored = np.isfinite(reward)
+
+    def mean(mask: np.ndarray) -> float | None:
+        return float(reward[mask & stored].mean()) if (mask & stored).any() else None
+
+    bands = {}
+    for low, high in DISTANCE_BANDS:
+        band = stored & (distance >= low) & (distance < high)
+        correlation = np.corrcoef(reward[band], closed[band])[0, 1] if band.sum() > 2 else np.nan
+        bands[f"{100 * low:g}-{100 * high:g} cm" if np.isfinite(high) else f">= {100 * low:g} cm"] = {
+            "transitions": int(band.sum()),
+            "correlation": None if not np.isfinite(correlation) else float(correlation),
+        }
+    return {
+        "online_transitions": int(n_rows),
+        "share_subgoal_met": float(subgoal_met.mean()),
+        "mean_reward": {"subgoal_met": mean(subgoal_met), "subgoal_not_met": mean(~subgoal_met)},
+        "mean_reward_when_not_met": {
+            "approaching": mean(~subgoal_met & (closed > 0.005)),
+            "moving_away": mean(~subgoal_met & (closed < -0.005)),
+        },
+        "correlation_with_distance_closed": bands,
+    }
+
+
 def load_model(args: argparse.Namespace, env):
     model = ALGORITHM_CLASSES.get(args.algo, SAC).load(args.model, env=env, device="cpu")  # HER needs the env
     if args.vecnormalize is None:
@@ -107,12 +156,16 @@ def main() -> None:
     add_model_arguments(parser, env_help="a Fetch env id with an object")
     parser.add_argument("--name", default=None, help="the result's name for the model (default: --algo)")
     parser.add_argument("--vecnormalize", default=None, help="the VecNormalize statistics the model trained under")
+    parser.add_argument("--replay-buffer", default=None, help="DiffSubgoal's saved replay buffer: its guidance rewards")
     parser.set_defaults(goal_cell=None, action_scale=1.0)  # train.py's evaluation env without maze options
     args = parser.parse_args()
     if not args.env.startswith(("FetchPickAndPlace", "FetchPush", "FetchSlide")):
         parser.error(f"--env must be a Fetch env with an object, got {args.env}")
     env = evaluation_env(args)
-    replay_and_write(args, load_model(args, env), env, run_episode, summarise, model_algo=args.name or args.algo)
+    guidance = guidance_and_approach(args.replay_buffer) if args.replay_buffer else None
+    replay_and_write(
+        args, load_model(args, env), env, run_episode, summarise, model_algo=args.name or args.algo, training_steps=guidance
+    )
 
 
 if __name__ == "__main__":

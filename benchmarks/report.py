@@ -719,6 +719,37 @@ def table_object_motion(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def table_guidance_and_approach(results: list[dict]) -> str:
+    """One row per ``object_motion.py --replay-buffer`` file: what DiffSubgoal's guidance reward paid for approaching."""
+    rows = [result for result in results if result.get("training_steps")]
+    bands = list(rows[0]["training_steps"]["correlation_with_distance_closed"]) if rows else []
+    lines = [
+        "| algorithm | seed | online transitions | subgoal met already | mean r_i: subgoal met / not met |"
+        " mean r_i, subgoal not met: gripper approaching / moving away |"
+        + "".join(f" corr(r_i, distance closed), gripper {band} away (transitions) |" for band in bands),
+        "|---|---|---|---|---|---|" + "---|" * len(bands),
+    ]
+
+    def signed(value: float | None) -> str:
+        return "-" if value is None else f"{value:+.4f}"
+
+    def correlation_cell(entry: dict) -> str:
+        correlation = entry["correlation"]
+        return f"{'-' if correlation is None else f'{correlation:+.2f}'} ({entry['transitions']:,})"
+
+    for result in sorted(rows, key=lambda result: result["seed"]):
+        paid = result["training_steps"]
+        correlations = paid["correlation_with_distance_closed"]
+        lines.append(
+            f"| {LABELS.get(result['model_algo'], result['model_algo'])} | {result['seed']} | {paid['online_transitions']:,} |"
+            f" {paid['share_subgoal_met']:.2f} | {signed(paid['mean_reward']['subgoal_met'])} /"
+            f" {signed(paid['mean_reward']['subgoal_not_met'])} | {signed(paid['mean_reward_when_not_met']['approaching'])} /"
+            f" {signed(paid['mean_reward_when_not_met']['moving_away'])} |"
+            + "".join(f" {correlation_cell(correlations[band])} |" for band in bands)
+        )
+    return "\n".join(lines)
+
+
 # section name: (result file glob, renderer) for results that are not training runs
 OTHER_SECTIONS = {
     "timing": ("timing_*.json", table_timing),
@@ -747,6 +778,8 @@ OTHER_TABLES = {
     "ant_flips_guidance": ("antmaze*/ant_flips_*.json", table_guidance_around_flips),
     # whether FetchPickAndPlace agents touched the object (benchmarks/object_motion.py on the cells' final models)
     "object_motion": ("fetchpickandplace/object_motion_*.json", table_object_motion),
+    # what DiffSubgoal's guidance reward paid its low level for approaching the object (object_motion.py --replay-buffer)
+    "object_motion_guidance": ("fetchpickandplace/object_motion_*.json", table_guidance_and_approach),
 }
 
 

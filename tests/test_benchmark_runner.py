@@ -630,3 +630,36 @@ def test_object_motion_runs_a_model_trained_under_vecnormalize(tmp_path: Path) -
     result = json.loads(output.read_text())
     assert result["model_algo"] == "sac_her_zoo_recipe_normalized" and result["model_steps"] == 60
     assert len(result["episodes"]) == 1 and set(result["episodes"][0]) >= {"success", "largest_object_shift"}
+
+
+def test_object_motion_reads_what_the_guidance_paid_for_approaching(tmp_path: Path) -> None:
+    """``object_motion.guidance_and_approach``: r_i on met / unmet subgoals, approaching / moving away, by distance."""
+    from types import SimpleNamespace
+
+    from stable_baselines3.common.save_util import save_to_pkl
+
+    object_motion = import_benchmark_script("object_motion")
+    # 4 transitions of one env, gripper at x = 0.30 / 0.10 / 0.10 / 0.03 from the object at the origin, then 1 cm
+    # nearer, 1 cm farther, 1 cm nearer, still; subgoal 10 cm from the object (not met) but for the last row
+    gripper_before, gripper_after = np.array([0.30, 0.10, 0.10, 0.03]), np.array([0.29, 0.11, 0.09, 0.03])
+
+    def observations(gripper_x: np.ndarray) -> dict:
+        observation = np.zeros((4, 1, 25), dtype=np.float32)
+        observation[:, 0, 0] = gripper_x
+        return {"observation": observation, "achieved_goal": np.zeros((4, 1, 3)), "desired_goal": np.zeros((4, 1, 3))}
+
+    before, after = observations(gripper_before), observations(gripper_after)
+    before["desired_goal"][:3, 0, 0] = 0.1
+    rewards = np.array([[0.2], [-0.1], [0.4], [np.nan]])  # the last row's was never stored
+    buffer = SimpleNamespace(
+        observations=before, next_observations=after, intrinsic_rewards=rewards, buffer_size=8, full=False, pos=4
+    )
+    save_to_pkl(tmp_path / "buffer.pkl", buffer)
+    paid = object_motion.guidance_and_approach(str(tmp_path / "buffer.pkl"))
+    assert paid["online_transitions"] == 4 and paid["share_subgoal_met"] == 0.25
+    assert paid["mean_reward"]["subgoal_not_met"] == pytest.approx(0.5 / 3) and paid["mean_reward"]["subgoal_met"] is None
+    assert paid["mean_reward_when_not_met"] == {"approaching": pytest.approx(0.3), "moving_away": pytest.approx(-0.1)}
+    bands = paid["correlation_with_distance_closed"]
+    assert list(bands) == ["0-5 cm", "5-10 cm", "10-20 cm", ">= 20 cm"]
+    assert bands["10-20 cm"] == {"transitions": 2, "correlation": None}  # too few to correlate
+    assert bands["0-5 cm"]["transitions"] == 0 and bands[">= 20 cm"]["transitions"] == 1

@@ -347,3 +347,14 @@ def test_the_object_motion_table_reads_object_motion_files():
     assert "| 5.1 | 0.90 | 1.2 |" in first
     assert second.startswith("| SB3 SAC+HER, rl-zoo3's FetchReach recipe (VecNormalize, 2x256) | FetchPickAndPlace-v4 | 1 |")
     assert "| 5.1 | - | - |" in second
+
+
+def test_the_guidance_and_approach_table_has_a_row_per_file_with_a_replay_buffer():
+    bands = {"0-5 cm": {"transitions": 676, "correlation": 0.21}, ">= 20 cm": {"transitions": 12, "correlation": None}}
+    paid = {"online_transitions": 40_000, "share_subgoal_met": 0.49, "correlation_with_distance_closed": bands}
+    paid.update(mean_reward={"subgoal_met": 0.0177, "subgoal_not_met": -0.0018})
+    paid["mean_reward_when_not_met"] = {"approaching": -0.0034, "moving_away": None}
+    with_buffer = {"model_algo": "diffsubgoal", "seed": 2, "training_steps": paid}
+    header, _, row = report.table_guidance_and_approach([with_buffer, {"model_algo": "sac_her", "seed": 0}]).splitlines()
+    assert "gripper 0-5 cm away (transitions) |" in header and "gripper >= 20 cm away" in header
+    assert row == "| DiffSubgoal | 2 | 40,000 | 0.49 | +0.0177 / -0.0018 | -0.0034 / - | +0.21 (676) | - (12) |"
