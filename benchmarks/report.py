@@ -324,7 +324,8 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
     for algo, runs in sorted(algos.items(), key=lambda item: label_order(item[0])):
         steps, success = curve_matrix(runs)
         missing = sorted(set(planned_seeds) - {run["seed"] for run in runs})
-        seeds = f"{len(runs)}" + (f" (seed {', '.join(map(str, missing))} missing)" if missing else "")
+        named = f"seed{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))}"
+        seeds = f"{len(runs)}" + (f" ({named} missing)" if missing else "")
         cells = []
         for index, step in enumerate(steps):
             mean, half_width = mean_and_ci(success[:, index])
