@@ -17,10 +17,8 @@ import argparse
 
 import numpy as np
 import torch as th
-from model_episodes import add_model_arguments, replay_and_write
-from stable_baselines3 import SAC
-from stable_baselines3.common.save_util import load_from_pkl
-from train import ALGORITHM_CLASSES, evaluation_env
+from model_episodes import add_model_arguments, load_cell_model, replay_and_write, saved_transitions
+from train import evaluation_env
 
 from sb3_diffsubgoal.common.evaluation import record_episode
 from sb3_diffsubgoal.envs.ant_waypoint import is_flipped
@@ -88,11 +86,10 @@ def training_steps_flipped(path: str) -> dict:
     The online transitions of a saved (HER) replay buffer: how many, the share whose next state is flipped, and the
     flips per 1000 transitions that started upright (:func:`flip_events`).
     """
-    buffer = load_from_pkl(path)
-    n_rows = buffer.buffer_size if buffer.full else buffer.pos
+    buffer, rows = saved_transitions(path)
 
     def flipped(observations: np.ndarray) -> np.ndarray:
-        return is_flipped(observations[:n_rows].reshape(-1, observations.shape[-1]))
+        return is_flipped(rows(observations))
 
     before, after = flipped(buffer.observations["observation"]), flipped(buffer.next_observations["observation"])
     rewards = getattr(buffer, "intrinsic_rewards", None)  # DiffSubgoal's stored guidance rewards
@@ -102,7 +99,7 @@ def training_steps_flipped(path: str) -> dict:
         "flips_per_1000_upright_steps": flips_per_1000_upright_steps([flip_events(before, after)]),
         "guidance_reward": None
         if rewards is None
-        else guidance_reward_around_flips(before, after, rewards[:n_rows].ravel(), buffer.ep_start[:n_rows].ravel()),
+        else guidance_reward_around_flips(before, after, rows(rewards), rows(buffer.ep_start)),
     }
 
 
@@ -145,7 +142,7 @@ def main() -> None:
     if not args.env.startswith("AntMaze"):
         parser.error(f"--env must be an AntMaze env (an ant that can flip), got {args.env}")
     env = evaluation_env(args)  # benchmarks/train.py's evaluation env
-    model = ALGORITHM_CLASSES.get(args.algo, SAC).load(args.model, env=env, device="cpu")  # HER needs the env
+    model = load_cell_model(args, env)
     replay_and_write(
         args,
         model,

@@ -1,8 +1,8 @@
 """
 What the scripts that replay a trained cell's evaluation episodes share (``ant_flips.py``, ``object_motion.py``): their
 command line (the model, its train.py algorithm, the env, the cell's seed, the episode count, the output), the
-episodes themselves (one reset with ``10_000 + seed``, as train.py's evaluations, then unseeded resets), and the result
-file (per-episode records, their summary, arguments and provenance).
+episodes themselves (one reset with ``10_000 + seed``, as train.py's evaluations, then unseeded resets), the result
+file (per-episode records, their summary, arguments and provenance), and reading the model's saved replay buffer.
 """
 
 from __future__ import annotations
@@ -10,10 +10,14 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from typing import Any
 
+import numpy as np
 import torch as th
 from provenance import add_provenance_argument, provenance, write_json
-from train import ALGORITHMS, D3RLPY_ALGORITHMS
+from stable_baselines3 import SAC
+from stable_baselines3.common.save_util import load_from_pkl
+from train import ALGORITHM_CLASSES, ALGORITHMS, D3RLPY_ALGORITHMS
 
 
 def add_model_arguments(parser: argparse.ArgumentParser, env_help: str) -> None:
@@ -26,6 +30,25 @@ def add_model_arguments(parser: argparse.ArgumentParser, env_help: str) -> None:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--output", required=True)
     add_provenance_argument(parser)
+
+
+def load_cell_model(args: argparse.Namespace, env):
+    """The ``--model`` zip as its ``--algo``'s class, on the CPU, with ``env`` (a HER buffer needs it)."""
+    return ALGORITHM_CLASSES.get(args.algo, SAC).load(args.model, env=env, device="cpu")
+
+
+def saved_transitions(path: str) -> tuple[Any, Callable[[np.ndarray], np.ndarray]]:
+    """
+    A saved replay buffer and a reader of its filled rows: ``rows(array)`` gives one of its arrays' stored
+    transitions, the env axis folded in ((N, n_envs, ...) -> (N * n_envs, ...)).
+    """
+    buffer = load_from_pkl(path)
+    n_rows = buffer.buffer_size if buffer.full else buffer.pos
+
+    def rows(values: np.ndarray) -> np.ndarray:
+        return values[:n_rows].reshape(-1, *values.shape[2:])
+
+    return buffer, rows
 
 
 def replay_and_write(

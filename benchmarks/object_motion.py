@@ -15,11 +15,9 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from model_episodes import add_model_arguments, replay_and_write
-from stable_baselines3 import SAC
-from stable_baselines3.common.save_util import load_from_pkl
+from model_episodes import add_model_arguments, load_cell_model, replay_and_write, saved_transitions
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-from train import ALGORITHM_CLASSES, evaluation_env
+from train import evaluation_env
 
 from sb3_diffsubgoal.common.evaluation import record_episode
 from sb3_diffsubgoal.common.utils import reported_success
@@ -103,18 +101,11 @@ def guidance_and_approach(path: str) -> dict:
     others, on steps that brought the gripper more than 5 mm nearer the object and on steps that took it more than
     5 mm away, and by the gripper's distance from the object, the correlation of r_i with the distance it closed.
     """
-    buffer = load_from_pkl(path)
-    n_rows = buffer.buffer_size if buffer.full else buffer.pos
-
-    def rows(observations: dict, key: str) -> np.ndarray:
-        return observations[key][:n_rows].reshape(-1, observations[key].shape[-1])
-
-    before, after = rows(buffer.observations, "observation"), rows(buffer.next_observations, "observation")
-    subgoal_met = np.linalg.norm(
-        rows(buffer.observations, "desired_goal") - rows(buffer.observations, "achieved_goal"), axis=1
-    )
-    subgoal_met = subgoal_met < SUCCESS_RADIUS
-    reward = buffer.intrinsic_rewards[:n_rows].ravel()
+    buffer, rows = saved_transitions(path)
+    before, after = rows(buffer.observations["observation"]), rows(buffer.next_observations["observation"])
+    subgoals, achieved = rows(buffer.observations["desired_goal"]), rows(buffer.observations["achieved_goal"])
+    subgoal_met = np.linalg.norm(subgoals - achieved, axis=1) < SUCCESS_RADIUS
+    reward = rows(buffer.intrinsic_rewards)
     distance = np.linalg.norm(before[:, GRIPPER] - before[:, OBJECT], axis=1)
     closed = distance - np.linalg.norm(after[:, GRIPPER] - after[:, OBJECT], axis=1)
     stored = np.isfinite(reward)
@@ -131,7 +122,7 @@ def guidance_and_approach(path: str) -> dict:
             "correlation": None if not np.isfinite(correlation) else float(correlation),
         }
     return {
-        "online_transitions": int(n_rows),
+        "online_transitions": len(reward),
         "share_subgoal_met": float(subgoal_met.mean()),
         "mean_reward": {"subgoal_met": mean(subgoal_met), "subgoal_not_met": mean(~subgoal_met)},
         "mean_reward_when_not_met": {
@@ -143,7 +134,7 @@ def guidance_and_approach(path: str) -> dict:
 
 
 def load_model(args: argparse.Namespace, env):
-    model = ALGORITHM_CLASSES.get(args.algo, SAC).load(args.model, env=env, device="cpu")  # HER needs the env
+    model = load_cell_model(args, env)
     if args.vecnormalize is None:
         return model
     statistics = VecNormalize.load(args.vecnormalize, DummyVecEnv([lambda: env]))
