@@ -278,6 +278,15 @@ GRIDS = {
         cell_args="--steps 40000 --eval-freq 10000",
         variants=(("normalized_gamma095_lr1e-3", algo_kwargs_argument(FETCHREACH_TUNED)),),
     ),
+    # The same DiffSubgoal cells with the gripper's position in the goal (GripperInGoal, its data's goals too) and the
+    # goal-reached test on the whole [gripper, object] vector at the env's 5 cm: subgoals that say where the gripper goes
+    "fetchpickandplace_gripper_goal": Grid(
+        envs=("FetchPickAndPlace-v4",),
+        algos=("diffsubgoal",),
+        seeds=(0, 1, 2),
+        cell_args="--steps 40000 --eval-freq 10000 --gripper-in-goal",
+        variants=(("gripper_in_goal", algo_kwargs_argument({**FETCHREACH_TUNED, "goal_threshold": 0.05})),),
+    ),
     # The paper-envs baselines of that comparison: SB3 SAC (no HER) and SAC+HER+RND with rl-zoo3's FetchReach gamma and
     # learning rate (raw inputs: the harness has no VecNormalize), the same budget and seeds
     "fetchpickandplace_baselines": Grid(

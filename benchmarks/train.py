@@ -64,6 +64,7 @@ from sb3_diffsubgoal.datasets import (
 )
 from sb3_diffsubgoal.datasets.cache import cache_file, write_atomically
 from sb3_diffsubgoal.datasets.generate import find_generator
+from sb3_diffsubgoal.envs.gripper_goal import GripperInGoal, with_gripper_in_goal
 from sb3_diffsubgoal.envs.mazes import maze_layout
 from sb3_diffsubgoal.offline_to_online import OfflineToOnline
 
@@ -108,12 +109,12 @@ def rnd_coef(args: argparse.Namespace) -> float:
 # measured something else
 MEASURED_ARGS = ("env", "algo", "seed", "eval_freq", "eval_episodes", "net_width", "net_depth", "batch_size",
                  "learning_starts", "algo_kwargs", "goal_cell", "truncate_when_flipped", "terminate_when_flipped",
-                 "action_scale", "tag")  # fmt: skip
+                 "action_scale", "gripper_in_goal", "tag")  # fmt: skip
 DIFFSUBGOAL_ARGS = ("dataset_steps", "pretrain_steps", "subgoal_steps", "guidance_goal", "corrupt", "corrupt_kwargs")
 # What runs recorded before an argument existed did: the value it stands for
 SETTINGS_BEFORE_THEY_EXISTED = {"algo_kwargs": "{}", "corrupt": None, "corrupt_kwargs": "{}", "generator_version": 1,
                                 "goal_cell": None, "truncate_when_flipped": False, "terminate_when_flipped": False,
-                                "action_scale": 1.0}  # fmt: skip
+                                "action_scale": 1.0, "gripper_in_goal": False}  # fmt: skip
 
 
 def settings(args: argparse.Namespace) -> dict:
@@ -130,9 +131,10 @@ def settings(args: argparse.Namespace) -> dict:
 
 def evaluation_env(args: argparse.Namespace) -> gym.Env:
     """The env a run evaluates on, and trains on before the training env's own wrappers: every algorithm sees it as
-    the data generator does (``make_goal_env``; AntMaze: 27-D observations), with ``--goal-cell`` and
-    ``--action-scale`` applied."""
+    the data generator does (``make_goal_env``; AntMaze: 27-D observations), with ``--goal-cell``, ``--action-scale``
+    and ``--gripper-in-goal`` applied."""
     env = make_goal_env(args.env, ends_at_goal=True, **goal_cell_kwargs(args))
+    env = GripperInGoal(env) if args.gripper_in_goal else env
     return ScaleAction(env, args.action_scale) if args.action_scale != 1.0 else env
 
 
@@ -306,7 +308,9 @@ def build_model(args: argparse.Namespace, env):
     dataset = None
     if args.algo == "diffsubgoal":
         dataset_path = cached_dataset_path(args.env, args.dataset_steps, seed=1000 + args.seed, cache_dir=args.out_dir)
-        dataset = load_dataset(dataset_path, env=env)
+        dataset = load_dataset(dataset_path)
+        dataset = with_gripper_in_goal(dataset) if args.gripper_in_goal else dataset  # the generator's goals: the object's
+        dataset.check_compatible(env)
         if args.corrupt is not None:  # the paper's data-quality ablations, on the same generated data
             dataset = corrupt(dataset, args.corrupt, seed=args.seed, **corrupt_kwargs(args, env))
     return DiffSubgoal(
@@ -508,6 +512,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "where --truncate-when-flipped is given too)")  # fmt: skip
     parser.add_argument("--action-scale", type=float, default=1.0,
                         help="factor in (0, 1] on the agent's actions, training and evaluation (ScaleAction)")  # fmt: skip
+    parser.add_argument("--gripper-in-goal", action="store_true",
+                        help="Fetch object tasks: goals [gripper xyz, object xyz], the data's too (GripperInGoal); "
+                             "success and reward stay the env's")  # fmt: skip
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --checkpoint-dir")
@@ -527,6 +534,9 @@ def main() -> None:
     if args.action_scale != 1.0 and (args.algo == "explore" or args.algo in D3RLPY_ALGORITHMS):
         sys.exit(f"--action-scale: {args.algo} learns from the prior data's actions, which are the env's own, not the "
                  "scaled agent's (run it without --action-scale)")  # fmt: skip
+    if args.gripper_in_goal and (args.algo == "explore" or args.algo in D3RLPY_ALGORITHMS or args.pretrained_dir):
+        sys.exit(f"--gripper-in-goal: not with {args.algo} or --pretrained-dir, whose prior data or saved offline phase "
+                 "keep the env's goals")  # fmt: skip
     die_with_parent()
     th.set_num_threads(1)
     run_provenance = provenance(sys.orig_argv, other_load=args.other_load)  # before the run: the code that runs
