@@ -137,7 +137,7 @@ def main() -> None:
     add_model_arguments(parser, env_help="an AntMaze env id")
     parser.add_argument("--action-scale", type=float, default=1.0, help="the cell's --action-scale (ScaleAction)")
     parser.add_argument("--replay-buffer", default=None, help="the model's saved replay buffer (its training steps)")
-    parser.set_defaults(goal_cell=None)  # the cells' random goals
+    parser.set_defaults(goal_cell=None, gripper_in_goal=False)  # the cells' random goals
     args = parser.parse_args()
     if not args.env.startswith("AntMaze"):
         parser.error(f"--env must be an AntMaze env (an ant that can flip), got {args.env}")

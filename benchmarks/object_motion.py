@@ -24,6 +24,7 @@ from sb3_diffsubgoal.common.utils import reported_success
 
 # Fetch's observation: gripper position (0:3), object position (3:6), ...; its success radius
 GRIPPER, OBJECT = slice(0, 3), slice(3, 6)
+OBJECT_GOAL = slice(-3, None)  # the object's part of a goal: all of the env's, the end of GripperInGoal's
 SUCCESS_RADIUS = 0.05
 MOVED = 0.02  # metres: an object pushed or lifted by more than this was touched
 DISTANCE_BANDS = ((0.0, 0.05), (0.05, 0.1), (0.1, 0.2), (0.2, float("inf")))  # gripper to object, metres
@@ -44,7 +45,7 @@ def run_episode(model, env) -> dict:
     """One deterministic episode from the env's next (unseeded) reset: its success and what happened to the object."""
     episode = record_episode(model, env)
     observations = np.array([observation["observation"] for observation in episode["observations"]])
-    goal = episode["observations"][0]["desired_goal"]
+    goal = episode["observations"][0]["desired_goal"][OBJECT_GOAL]
     start = observations[0, OBJECT]
     shift = np.linalg.norm(observations[:, OBJECT] - start, axis=1)
     return {
@@ -60,17 +61,30 @@ def run_episode(model, env) -> dict:
 
 def subgoals_asked(episode: dict) -> dict:
     """
-    How far from the object (the achieved goal) the subgoal pursued at each step of a DiffSubgoal episode (whose
-    ``predict`` state is ``(subgoals, steps since proposal)``) asked it to go: the median, and the share of steps whose
-    subgoal was met already (within the success radius: nothing asked of the low level). None for models without subgoals.
+    How far from the achieved goal the subgoal pursued at each step of a DiffSubgoal episode (whose ``predict``
+    state is ``(subgoals, steps since proposal)``) asked it to go: the median, and the share of steps whose subgoal
+    was met already (within the success radius: nothing asked of the low level). With ``GripperInGoal``'s goals
+    (``[gripper, object]``) also the share of steps whose subgoal put the gripper nearer the object than it was.
+    None for models without subgoals.
     """
     if any(state is None for state in episode["states"]):
-        return {"median_subgoal_distance": None, "share_of_steps_subgoal_met": None}
+        return {
+            "median_subgoal_distance": None,
+            "share_of_steps_subgoal_met": None,
+            "share_of_steps_subgoal_gripper_nearer": None,
+        }
     achieved = np.array([observation["achieved_goal"] for observation in episode["observations"][:-1]])
-    distances = np.linalg.norm(np.array([state[0][0] for state in episode["states"]]) - achieved, axis=1)
+    subgoals = np.array([state[0][0] for state in episode["states"]])
+    distances = np.linalg.norm(subgoals - achieved, axis=1)
+    nearer = None
+    if subgoals.shape[1] == 6:  # GripperInGoal: [gripper, object]
+        observations = np.array([observation["observation"] for observation in episode["observations"][:-1]])
+        gripper_to_object = np.linalg.norm(observations[:, GRIPPER] - observations[:, OBJECT], axis=1)
+        nearer = float(np.mean(np.linalg.norm(subgoals[:, GRIPPER] - observations[:, OBJECT], axis=1) < gripper_to_object))
     return {
         "median_subgoal_distance": float(np.median(distances)),
         "share_of_steps_subgoal_met": float(np.mean(distances < SUCCESS_RADIUS)),
+        "share_of_steps_subgoal_gripper_nearer": nearer,
     }
 
 
@@ -88,7 +102,11 @@ def summarise(episodes: list[dict]) -> dict:
         "goal_in_the_air": share("goal_in_the_air"),
         **{
             key: None if episodes[0][key] is None else float(aggregate([episode[key] for episode in episodes]))
-            for key, aggregate in (("share_of_steps_subgoal_met", np.mean), ("median_subgoal_distance", np.median))
+            for key, aggregate in (
+                ("share_of_steps_subgoal_met", np.mean),
+                ("median_subgoal_distance", np.median),
+                ("share_of_steps_subgoal_gripper_nearer", np.mean),
+            )
         },
     }
 
@@ -148,6 +166,7 @@ def main() -> None:
     parser.add_argument("--name", default=None, help="the result's name for the model (default: --algo)")
     parser.add_argument("--vecnormalize", default=None, help="the VecNormalize statistics the model trained under")
     parser.add_argument("--replay-buffer", default=None, help="DiffSubgoal's saved replay buffer: its guidance rewards")
+    parser.add_argument("--gripper-in-goal", action="store_true", help="the model was trained on GripperInGoal's goals")
     parser.set_defaults(goal_cell=None, action_scale=1.0)  # train.py's evaluation env without maze options
     args = parser.parse_args()
     if not args.env.startswith(("FetchPickAndPlace", "FetchPush", "FetchSlide")):

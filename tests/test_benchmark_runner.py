@@ -346,6 +346,27 @@ def test_action_scale_scales_the_training_and_the_evaluation_env_alike(tmp_path:
     assert not any(tmp_path.iterdir())
 
 
+def test_gripper_in_goal_wraps_the_env_and_is_refused_where_the_prior_data_keep_the_envs_goals(tmp_path: Path) -> None:
+    """``--gripper-in-goal`` wraps the evaluation env (so the training env) in ``GripperInGoal``, is a measured setting
+    (False for runs recorded before it), and is refused, before anything runs, for the algorithms whose prior data or
+    saved offline phase keep the env's goals."""
+    from sb3_diffsubgoal.envs.gripper_goal import GripperInGoal
+
+    import_benchmark_script("grid")
+    train = sys.modules["train"]
+    parse = train.build_parser().parse_args
+    args = parse(["--algo", "diffsubgoal", "--env", "FetchPickAndPlace-v4", "--gripper-in-goal"])
+    assert isinstance(train.evaluation_env(args), GripperInGoal) and train.settings(args)["gripper_in_goal"]
+    assert not isinstance(train.evaluation_env(parse(["--algo", "sac_her", "--env", "FetchPickAndPlace-v4"])), GripperInGoal)
+    assert train.SETTINGS_BEFORE_THEY_EXISTED["gripper_in_goal"] is False
+    for extra in (["--algo", "explore"], ["--algo", "cql"], ["--algo", "diffsubgoal", "--pretrained-dir", str(tmp_path)]):
+        command = [sys.executable, str(TRAIN), *extra, "--env", "FetchPickAndPlace-v4", "--gripper-in-goal", "--out-dir",
+                   str(tmp_path)]  # fmt: skip
+        done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=120)
+        assert done.returncode != 0 and "--gripper-in-goal: not with" in done.stderr
+    assert not any(tmp_path.iterdir())
+
+
 def test_a_reused_offline_phase_is_refused_with_corrupted_data_or_other_constructor_arguments(tmp_path: Path) -> None:
     """``--pretrained-dir`` keys the saved offline phase by env, seed, data and sizes: other data must not reuse it."""
     for extra in (["--corrupt", "mini"], ["--algo-kwargs", '{"use_subgoals": false}']):
@@ -564,6 +585,7 @@ def test_object_motion_tells_a_moved_object_from_one_left_alone() -> None:
     import mujoco
 
     from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.envs.gripper_goal import GripperInGoal
 
     object_motion = import_benchmark_script("object_motion")
     env = make_goal_env("FetchPickAndPlace-v4", ends_at_goal=True, max_episode_steps=5)
@@ -598,6 +620,20 @@ def test_object_motion_tells_a_moved_object_from_one_left_alone() -> None:
     assert asked["share_of_steps_subgoal_met"] == pytest.approx(0.8)
     assert asked["median_subgoal_distance"] == pytest.approx(0.01, abs=1e-3)
     assert object_motion.summarise([asked])["share_of_steps_subgoal_met"] == pytest.approx(0.8)
+    assert asked["share_of_steps_subgoal_gripper_nearer"] is None  # the env's goals: no gripper in the subgoal
+
+    class PutsTheGripperAtTheObject(HoldsStill):  # on GripperInGoal's goals: the gripper asked to the object, then back
+        def predict(self, observation, state=None, episode_start=None, deterministic=False):
+            achieved = observation["achieved_goal"]
+            gripper = achieved[3:] if episode_start[0] else achieved[:3] + np.array([0.0, 0.0, 0.2])
+            return np.zeros(4), (np.concatenate([gripper, achieved[3:]])[None], np.zeros(1, dtype=int))
+
+    wrapped = GripperInGoal(env)
+    wrapped.reset(seed=0)
+    at_object = object_motion.run_episode(PutsTheGripperAtTheObject(), wrapped)  # 1 step of 5 nearer the object
+    assert at_object["share_of_steps_subgoal_gripper_nearer"] == pytest.approx(0.2)
+    assert at_object["met_at_reset"] == left["met_at_reset"]  # the object's part of the [target, target] goal
+    assert object_motion.summarise([at_object])["share_of_steps_subgoal_gripper_nearer"] == pytest.approx(0.2)
 
 
 def test_object_motion_runs_a_model_trained_under_vecnormalize(tmp_path: Path) -> None:

@@ -55,8 +55,10 @@ class GripperInGoal(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
                 f"{env.spec.id if env.spec else type(env.unwrapped).__name__}: its goal is no object's position"
             )
         space = env.observation_space
-        goal_dim = space["achieved_goal"].shape[0] + GRIPPER_POSITION.stop
-        goal_space = spaces.Box(-np.inf, np.inf, (goal_dim,), space["achieved_goal"].dtype)
+        assert isinstance(space, spaces.Dict), f"a Fetch env has Dict observations, got {space}"
+        object_goal = space["achieved_goal"]
+        assert isinstance(object_goal, spaces.Box), f"a Fetch env's goals are Boxes, got {object_goal}"
+        goal_space = spaces.Box(-np.inf, np.inf, (GRIPPER_POSITION.stop + object_goal.shape[0],), object_goal.dtype)
         self.observation_space = spaces.Dict(
             {"observation": space["observation"], "achieved_goal": goal_space, "desired_goal": goal_space}
         )
