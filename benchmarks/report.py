@@ -705,17 +705,20 @@ def table_object_motion(results: list[dict]) -> str:
     lines = [
         "| algorithm | env | seed | online steps | episodes | success | goal met at the reset | object moved > 2 cm |"
         " object lifted > 2 cm | median closest gripper-object distance (cm) | steps whose subgoal was met already |"
-        " median subgoal distance from the object (cm) | provenance |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        " median subgoal distance from the achieved goal (cm) | steps whose subgoal puts the gripper nearer the object |"
+        " provenance |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for result in sorted(results, key=lambda result: (label_order(result["model_algo"]), result["seed"])):
         algo, met, distance = result["model_algo"], result["share_of_steps_subgoal_met"], result["median_subgoal_distance"]
+        nearer = result.get("share_of_steps_subgoal_gripper_nearer")  # GripperInGoal's subgoals only
         lines.append(
             f"| {LABELS.get(algo, algo)} | {result['env']} | {result['seed']} | {result['model_steps']:,} |"
             f" {len(result['episodes'])} | {result['success_rate']:.2f} | {result['met_at_reset']:.2f} |"
             f" {result['episodes_object_moved']:.2f} | {result['episodes_object_lifted']:.2f} |"
             f" {100 * result['median_closest_gripper_to_object']:.1f} | {'-' if met is None else f'{met:.2f}'} |"
-            f" {'-' if distance is None else f'{100 * distance:.1f}'} | {provenance_cell(result.get('provenance'))} |"
+            f" {'-' if distance is None else f'{100 * distance:.1f}'} | {'-' if nearer is None else f'{nearer:.2f}'} |"
+            f" {provenance_cell(result.get('provenance'))} |"
         )
     return "\n".join(lines)
 

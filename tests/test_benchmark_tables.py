@@ -344,9 +344,11 @@ def test_the_object_motion_table_reads_object_motion_files():
     diffsubgoal = {**common, "model_algo": "diffsubgoal", "share_of_steps_subgoal_met": 0.9, "median_subgoal_distance": 0.012}
     _, _, first, second = report.table_object_motion([{**sac, "median_subgoal_distance": None}, diffsubgoal]).splitlines()
     assert first.startswith("| DiffSubgoal | FetchPickAndPlace-v4 | 1 | 40,000 | 50 | 0.06 | 0.04 | 0.30 | 0.10 | 5.1")
-    assert "| 5.1 | 0.90 | 1.2 |" in first
+    assert "| 5.1 | 0.90 | 1.2 | - |" in first  # a file from before the gripper's share existed
     assert second.startswith("| SB3 SAC+HER, rl-zoo3's FetchReach recipe (VecNormalize, 2x256) | FetchPickAndPlace-v4 | 1 |")
-    assert "| 5.1 | - | - |" in second
+    assert "| 5.1 | - | - | - |" in second
+    gripper_goal = {**diffsubgoal, "share_of_steps_subgoal_gripper_nearer": 0.37}
+    assert "| 5.1 | 0.90 | 1.2 | 0.37 |" in report.table_object_motion([gripper_goal]).splitlines()[2]
 
 
 def test_the_guidance_and_approach_table_has_a_row_per_file_with_a_replay_buffer():
