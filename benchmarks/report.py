@@ -154,11 +154,13 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str, sort: bool = Tru
     """
     figure, axis = _success_figure()
     curves = sorted(algos.items(), key=lambda item: label_order(item[0])) if sort else algos.items()
+    fixed = {COLORS[label_order(algo)[0] % len(COLORS)] for algo in algos if algo in LABELS}
+    spare = iter([color for color in COLORS if color not in fixed])  # for the curves of other labels
     for algo, runs in curves:
         steps, success = curve_matrix(runs)
         mean, half_width = np.array([mean_and_ci(success[:, index]) for index in range(len(steps))]).T
         seeds = _seeds(len(runs))
-        color = COLORS[label_order(algo)[0] % len(COLORS)] if algo in LABELS else None  # the same in every figure
+        color = COLORS[label_order(algo)[0] % len(COLORS)] if algo in LABELS else next(spare, None)  # LABELS': fixed
         (line,) = axis.plot(steps, mean, marker="o", color=color, label=f"{LABELS.get(algo, algo)} ({seeds})")
         color = line.get_color()  # the band in its curve's colour, also where the colour cycle chose it
         axis.fill_between(steps, np.clip(mean - half_width, 0, 1), np.clip(mean + half_width, 0, 1), color=color, alpha=0.2)
@@ -308,6 +310,21 @@ def ratio_to_reference(
     return "n/a"
 
 
+def split_by_tag(algos: dict[str, list[dict]]) -> dict[str, list[dict]]:
+    """
+    Runs by algorithm, where an algorithm's runs carry more than one result tag split into one entry per tag, keyed
+    by its label (``DiffSubgoal (gripper_in_goal)``), so that two variants of one algorithm are not averaged together.
+    """
+    split: dict[str, list[dict]] = {}
+    for algo, runs in algos.items():
+        if len({run.get("args", {}).get("tag", "") for run in runs}) == 1:
+            split[algo] = runs
+        else:
+            for run in runs:
+                split.setdefault(run_label(run), []).append(run)
+    return split
+
+
 def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
     """
     Every algorithm on one env: success at each evaluation (mean ± 95 % t-interval over seeds), online steps to 50 %
@@ -319,9 +336,11 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
         "steps to 80 % (ratio) | ms per online step | pretraining s | learns also from |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    algos = split_by_tag(algos)
     reference = curve_matrix(algos["sac_her"]) if "sac_her" in algos else None
     planned_seeds = sorted({run["seed"] for runs in algos.values() for run in runs})  # a cell not run is listed
-    for algo, runs in sorted(algos.items(), key=lambda item: label_order(item[0])):
+    for _label, runs in sorted(algos.items(), key=lambda item: (label_order(item[1][0]["algo"]), item[0])):
+        algo = runs[0]["algo"]
         steps, success = curve_matrix(runs)
         missing = sorted(set(planned_seeds) - {run["seed"] for run in runs})
         named = f"seed{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))}"
@@ -1021,7 +1040,7 @@ def draw_figures(results: str, figures: str) -> list[str]:
     drawn = [plot_env(env, algos, os.path.join(figures, f"{env}.png")) for env, algos in sorted(load_results(results).items())]
     for prefix, subfolder in COMPARISONS.items():
         for env, algos in sorted(load_results(os.path.join(results, subfolder)).items()):
-            drawn.append(plot_env(env, algos, os.path.join(figures, f"{env}_{prefix}.png")))
+            drawn.append(plot_env(env, split_by_tag(algos), os.path.join(figures, f"{env}_{prefix}.png")))
     for name, study in STUDIES.items():
         for env, variants in sorted(study.load(results).items()):
             for group, labelled in study.figure_groups(variants).items():

@@ -203,6 +203,27 @@ def test_a_study_spans_folders_and_keeps_to_its_algorithm(tmp_path):
     assert "sac_her" not in table
 
 
+def test_a_comparison_keeps_two_variants_of_one_algorithm_apart(tmp_path):
+    """Two result tags of one algorithm in a comparison folder are two rows and two curves, not one average; an
+    algorithm with one tag keeps its plain entry (its colour, SAC+HER the reference of the ratios)."""
+    folder = tmp_path / "fetchpickandplace"
+    env = "FetchPickAndPlace-v4"
+    for seed in (0, 1):
+        write_run(folder, "diffsubgoal", seed, [0.0, 0.0], tag="_normalized", env=env)
+        write_run(folder, "diffsubgoal", seed, [0.2, 0.6], tag="_gripper_in_goal", env=env)
+        write_run(folder, "sac_her", seed, [0.0, 0.5], env=env)
+    table = report.sections(str(tmp_path))["pick_and_place_fetchpickandplace"].splitlines()
+    assert [line.split(" | ")[0] for line in table[2:]] == [
+        "| DiffSubgoal (gripper_in_goal)",
+        "| DiffSubgoal (normalized)",
+        "| SB3 SAC+HER",
+    ]
+    assert table[2].startswith("| DiffSubgoal (gripper_in_goal) | 2 | 2k: 0.20 ± 0.00; 4k: 0.60 ± 0.00 | 4k (1.00) |")
+    assert table[3].startswith("| DiffSubgoal (normalized) | 2 | 2k: 0.00 ± 0.00; 4k: 0.00 ± 0.00 | > 4k (> 1.00) |")
+    split = report.split_by_tag(report.load_results(str(folder))[env])
+    assert sorted(split) == ["DiffSubgoal (gripper_in_goal)", "DiffSubgoal (normalized)", "sac_her"]
+
+
 def test_a_run_from_before_the_studied_argument_existed_counts_at_its_old_value(tmp_path):
     """``antmaze_scale_sac_her``: a run without ``action_scale`` in its args (train.py before the argument) is a
     full-torque run, not left out and not an error."""
