@@ -53,6 +53,8 @@ LABELS = {
     "iql": "IQL (d3rlpy)",
     "cql": "CQL (d3rlpy)",
     "calql": "Cal-QL (d3rlpy)",
+    # object_motion.py's name for DiffSubgoal trained on GripperInGoal's goals (train.py --gripper-in-goal)
+    "diffsubgoal_gripper_in_goal": "DiffSubgoal, gripper in the goal",
 }
 # What each algorithm learns from besides its own online experience
 INPUTS = {
