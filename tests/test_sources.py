@@ -51,7 +51,7 @@ def count_calls(monkeypatch, module, name: str) -> list:
 
 def test_generated_spec_is_parsed_and_checked_once_from_construction_to_learn(tmp_path, monkeypatch):
     monkeypatch.setenv(CACHE_ENV_VAR, str(tmp_path))
-    parsed = count_calls(monkeypatch, sources, "parse_dataset_source")
+    parsed = count_calls(monkeypatch, sources, "_parse_source")
     validated = count_calls(monkeypatch, sources, "check_generation_parameters")
     generator_lookups = count_calls(monkeypatch, sources, "find_generator")
     model = DiffSubgoal("MultiInputPolicy", make_env(), offline_dataset=SPEC, **{**MICRO, "pretrain_steps": 5})
@@ -175,3 +175,38 @@ def test_generated_antmaze_data_and_a_default_made_env_are_refused_before_genera
     assert check_dataset_source(source, matching.observation_space, "AntMaze_UMaze-v5") == source
     default_env.close()
     matching.close()
+
+
+def test_a_goals_conversion_gives_the_data_a_wrapped_envs_goals_and_a_mismatch_is_refused_before_generation(
+    tmp_path, monkeypatch
+):
+    """``&goals=gripper_in_goal``: the cache keeps the generator's goals, the loaded data get GripperInGoal's (the
+    YAML route to the wrapper, rl-zoo3's ``env_wrapper``); the source's and the env's goals disagreeing is said when
+    the model is built, before anything is generated; the parsed source keeps its conversion through pickling."""
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.envs.gripper_goal import GripperInGoal
+
+    monkeypatch.setenv(CACHE_ENV_VAR, str(tmp_path))
+    plain_source = "generated:FetchPickAndPlace-v4?n_steps=120&seed=2"
+    source = plain_source + "&goals=gripper_in_goal"
+    assert sources.source_goal_conversion(source) == "gripper_in_goal" and sources.source_goal_conversion(plain_source) is None
+    assert sources.parse_dataset_source(source) == ("FetchPickAndPlace-v4", 120, 2)
+    for bad, message in (
+        (plain_source + "&goals=joints", "unknown goals='joints'"),
+        (source + "&goals=gripper_in_goal", "twice"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            sources.source_goal_conversion(bad)
+    wrapped, plain = GripperInGoal(make_goal_env("FetchPickAndPlace-v4")), make_goal_env("FetchPickAndPlace-v4")
+    for env, wrong in ((wrapped, plain_source), (plain, source)):
+        with pytest.raises(DatasetError, match=r"'achieved_goal' has shape \((3|6),\).*'&goals=gripper_in_goal'"):
+            check_dataset_source(wrong, env.observation_space, "FetchPickAndPlace-v4")
+    assert not os.path.exists(tmp_path / "datasets")  # refused before anything was generated
+
+    checked = check_dataset_source(source, wrapped.observation_space, "FetchPickAndPlace-v4")
+    assert pickle.loads(pickle.dumps(checked)).goals == "gripper_in_goal"
+    for _ in range(2):  # generated, then read from the cache
+        data = load_dataset_source(checked, wrapped.observation_space, env_id="FetchPickAndPlace-v4")
+        assert data.goal_dim == 6 and np.array_equal(data.achieved_goal[:, :3], data.observation[:, :3])
+    cached = load_dataset(cached_dataset_path("FetchPickAndPlace-v4", 120, seed=2))
+    assert cached.goal_dim == 3 and np.array_equal(cached.achieved_goal, data.achieved_goal[:, 3:])

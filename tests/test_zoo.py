@@ -9,6 +9,7 @@ TimeLimit for the whole process, which the other test modules should not see.
 from __future__ import annotations
 
 import copy
+import importlib
 import os
 import shutil
 import subprocess
@@ -26,7 +27,7 @@ from sb3_diffsubgoal import DiffSubgoal, DiffSubgoalHerReplayBuffer
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import cached_dataset_path, is_generated_source, resolve_dataset_source
 from sb3_diffsubgoal.datasets.cache import CACHE_ENV_VAR
-from sb3_diffsubgoal.datasets.sources import dataset_source, parse_dataset_source
+from sb3_diffsubgoal.datasets.sources import dataset_source, parse_dataset_source, source_goal_conversion
 
 EVAL_AND_SAVE = ["--eval-freq", "150", "--eval-episodes", "2", "--save-freq", "150", "--save-replay-buffer"]
 REPO = Path(__file__).resolve().parents[1]
@@ -350,14 +351,20 @@ def test_every_packaged_section_trains_briefly(cache_dir):
             assert section["env_kwargs"] == {"continuing_task": False, "include_cfrc_ext_in_observation": False}
         source_env, n_steps, seed = parse_dataset_source(section["offline_dataset"])
         assert source_env == env_id and n_steps >= 100_000
+        goals = source_goal_conversion(section["offline_dataset"])
+        small_data = dataset_source(env_id, 500, seed) + (f"&goals={goals}" if goals else "")
         kwargs = {key: value for key, value in section.items() if key not in ZOO_KEYS | {"policy"}}
         kwargs = {
             key: eval(value, names) if key in ("policy_kwargs", "replay_buffer_class") else value
             for key, value in kwargs.items()
         }
-        kwargs.update(tiny_overrides(), offline_dataset=dataset_source(env_id, 500, seed))  # small data, same generator
+        kwargs.update(tiny_overrides(), offline_dataset=small_data)  # small data, same generator and goals
         # every section trains briefly: short episodes so that HER can sample after learning_starts=100
         env = make_goal_env(env_id, **section.get("env_kwargs", {}), max_episode_steps=50)
+        if "env_wrapper" in section:  # rl-zoo3 imports it by its dotted name
+            module, _, name = section["env_wrapper"].rpartition(".")
+            env = getattr(importlib.import_module(module), name)(env)
+        assert (goals is not None) == ("env_wrapper" in section)  # FetchPickAndPlace: GripperInGoal and its data
         model = DiffSubgoal(section["policy"], env, seed=0, **kwargs)
         assert model.subgoal_steps == section["subgoal_steps"]
         assert model.replay_buffer_class is DiffSubgoalHerReplayBuffer

@@ -29,7 +29,9 @@ from sb3_diffsubgoal.envs import register_robotics_envs
 DatasetSource: TypeAlias = str | os.PathLike | ObservationDataset
 
 GENERATED_PREFIX = "generated:"
-_SOURCE_PARAMETERS = ("n_steps", "seed")
+_SOURCE_PARAMETERS = ("n_steps", "seed", "goals")
+# ``goals=<name>``: the generated data's goals converted for an env whose goal space a wrapper widened (convert_goals)
+GOAL_CONVERSIONS = ("gripper_in_goal",)
 
 
 class GeneratedSource(str):
@@ -41,19 +43,21 @@ class GeneratedSource(str):
     :param env_id: Its env id
     :param n_steps: Its number of env steps
     :param seed: Its generator seed
+    :param goals: The goal conversion it asks for (a key of ``GOAL_CONVERSIONS``), or None
     """
 
     env_id: str
     n_steps: int
     seed: int
+    goals: str | None
 
-    def __new__(cls, text: str, env_id: str, n_steps: int, seed: int) -> GeneratedSource:
+    def __new__(cls, text: str, env_id: str, n_steps: int, seed: int, goals: str | None = None) -> GeneratedSource:
         source = super().__new__(cls, text)
-        source.env_id, source.n_steps, source.seed = env_id, n_steps, seed
+        source.env_id, source.n_steps, source.seed, source.goals = env_id, n_steps, seed, goals
         return source
 
-    def __getnewargs__(self) -> tuple[str, str, int, int]:  # type: ignore[override]  # __new__ takes 4 arguments
-        return str(self), self.env_id, self.n_steps, self.seed
+    def __getnewargs__(self) -> tuple[str, str, int, int, str | None]:  # type: ignore[override]  # __new__ takes 5
+        return str(self), self.env_id, self.n_steps, self.seed, self.goals
 
 
 def is_generated_source(source: object) -> TypeGuard[str]:
@@ -73,6 +77,24 @@ def parse_dataset_source(source: str) -> tuple[str, int, int]:
     :param source: The source string
     :return: ``(env_id, n_steps, seed)``
     """
+    env_id, n_steps, seed, _ = _parse_source(source)
+    return env_id, n_steps, seed
+
+
+def source_goal_conversion(source: str) -> str | None:
+    """
+    The goal conversion a ``"generated:..."`` source asks for with ``&goals=<name>``: ``"gripper_in_goal"`` gives the
+    data :class:`~sb3_diffsubgoal.envs.gripper_goal.GripperInGoal`'s goals (for an env wrapped in it, e.g. rl-zoo3's
+    ``env_wrapper``); None without the parameter.
+
+    :param source: The source string
+    :return: The conversion's name, or None
+    """
+    return _parse_source(source)[3]
+
+
+def _parse_source(source: str) -> tuple[str, int, int, str | None]:
+    """The parts of a ``"generated:..."`` source, checked: ``(env_id, n_steps, seed, goals)``."""
     if not is_generated_source(source):
         raise ValueError(f"dataset source must start with {GENERATED_PREFIX!r}, got {source!r}")
     body = source[len(GENERATED_PREFIX) :]
@@ -82,14 +104,20 @@ def parse_dataset_source(source: str) -> tuple[str, int, int]:
     if not separator or not query:
         raise ValueError(f"dataset source {source!r}: missing '?n_steps=<N>' after the env id {env_id!r}")
     values: dict[str, int] = {}
+    goals = None
     for item in query.split("&"):
         key, equals, text = item.partition("=")
         if not equals or not key:
             raise ValueError(f"dataset source {source!r}: parameter {item!r} is not of the form key=value")
         if key not in _SOURCE_PARAMETERS:
             raise ValueError(f"dataset source {source!r}: unknown parameter {key!r} (known: {', '.join(_SOURCE_PARAMETERS)})")
-        if key in values:
+        if key in values or (key == "goals" and goals is not None):
             raise ValueError(f"dataset source {source!r}: parameter {key!r} is given twice")
+        if key == "goals":
+            if text not in GOAL_CONVERSIONS:
+                raise ValueError(f"dataset source {source!r}: unknown goals={text!r} (known: {', '.join(GOAL_CONVERSIONS)})")
+            goals = text
+            continue
         try:
             values[key] = int(text)
         except ValueError:
@@ -101,7 +129,7 @@ def parse_dataset_source(source: str) -> tuple[str, int, int]:
         check_generation_parameters(env_id, n_steps, seed)
     except ValueError as error:
         raise ValueError(f"dataset source {source!r}: {error}") from None
-    return env_id, n_steps, seed
+    return env_id, n_steps, seed, goals
 
 
 def dataset_source(env_id: str, n_steps: int, seed: int = 0) -> str:
@@ -125,7 +153,7 @@ def _check_generated_source(source: str) -> GeneratedSource:
     """
     if isinstance(source, GeneratedSource):
         return source
-    parsed = GeneratedSource(source, *parse_dataset_source(source))
+    parsed = GeneratedSource(source, *_parse_source(source))
     try:
         find_generator(parsed.env_id)
     except ValueError as error:
@@ -151,19 +179,26 @@ def _generated_observation_shapes(env_id: str) -> dict[str, tuple[int, ...]]:
 
 def _check_generated_observations(source: GeneratedSource, observation_space: spaces.Dict) -> None:
     """
-    Where a generator makes its env with other arguments than ``gym.make``'s defaults (AntMaze-v5: without the 78
-    contact forces), check that the env's observations have the dims of the data it will generate, so that a
-    mismatch is reported when the model is built rather than after the data are generated. Other generators record
-    the env's default observations, which the loaded data are checked against.
+    Check that the env's observations have the dims of the data the source will generate (after its ``goals=``
+    conversion), so that a mismatch is reported when the model is built rather than after the data are generated:
+    a generator that makes its env with other arguments than ``gym.make``'s defaults (AntMaze-v5: without the 78
+    contact forces), or an env whose goals a wrapper widened (``GripperInGoal``: ``&goals=gripper_in_goal``).
 
     :param source: The parsed source
     :param observation_space: Goal ``Dict`` observation space of the env
     """
-    env_kwargs = dataset_env_kwargs(source.env_id)
-    if not env_kwargs or not isinstance(observation_space, spaces.Dict):
+    if not isinstance(observation_space, spaces.Dict):
         return
-    for key, shape in _generated_observation_shapes(source.env_id).items():
-        if key in observation_space.spaces and observation_space[key].shape != shape:
+    shapes = dict(_generated_observation_shapes(source.env_id))
+    if source.goals == "gripper_in_goal":
+        from sb3_diffsubgoal.envs.gripper_goal import GRIPPER_POSITION
+
+        shapes["achieved_goal"] = shapes["desired_goal"] = (GRIPPER_POSITION.stop + shapes["achieved_goal"][0],)
+    env_kwargs = dataset_env_kwargs(source.env_id)
+    for key, shape in shapes.items():
+        if key not in observation_space.spaces or observation_space[key].shape == shape:
+            continue
+        if env_kwargs:
             arguments = ", ".join(f"{name}={value!r}" for name, value in env_kwargs.items())
             raise DatasetError(
                 f"offline_dataset {str(source)!r}: the generated data's '{key}' has shape {shape} (the generator makes "
@@ -171,6 +206,12 @@ def _check_generated_observations(source: GeneratedSource, observation_space: sp
                 f"make the env with sb3_diffsubgoal.common.wrappers.make_goal_env({source.env_id!r}), or gym.make with "
                 f"{arguments}"
             )
+        conversion = f" (after goals={source.goals})" if source.goals else ""
+        raise DatasetError(
+            f"offline_dataset {str(source)!r}: the generated data's '{key}' has shape {shape}{conversion} but the env's "
+            f"'{key}' space has shape {observation_space[key].shape}: an env wrapped in GripperInGoal needs "
+            "'&goals=gripper_in_goal' in the source, an unwrapped one none"
+        )
 
 
 def _check_path(source: str | os.PathLike) -> str:
@@ -250,13 +291,27 @@ def load_dataset_source(
     else:
         generated = _check_generated_source(source)
         path, generated_dataset = ensure_cached(generated.env_id, generated.n_steps, generated.seed, cache_dir)
-        if generated_dataset is None:
-            dataset = load_dataset(path, env=observation_space)
-        else:
-            dataset = generated_dataset
-            dataset.check_compatible(observation_space)
+        dataset = load_dataset(path) if generated_dataset is None else generated_dataset
+        dataset = convert_goals(dataset, generated.goals)  # the cache holds the generator's own goals
+        dataset.check_compatible(observation_space)
     check_dataset_env(dataset, env_id, observation_space, allow_env_mismatch)
     return dataset
+
+
+def convert_goals(dataset: ObservationDataset, goals: str | None) -> ObservationDataset:
+    """
+    ``dataset`` with the goals of a ``goals=`` conversion (:data:`GOAL_CONVERSIONS`), or as it is for None.
+
+    :param dataset: Data with the generator's goals
+    :param goals: The conversion's name, or None
+    :return: The converted dataset
+    """
+    if goals is None:
+        return dataset
+    from sb3_diffsubgoal.envs.gripper_goal import with_gripper_in_goal  # imports the datasets package itself
+
+    conversions = {"gripper_in_goal": with_gripper_in_goal}
+    return conversions[goals](dataset)
 
 
 def resolve_dataset_source(source: str, cache_dir: str | os.PathLike | None = None) -> str:

@@ -95,7 +95,15 @@ FetchReach-v4:
 FetchPickAndPlace-v4:
   n_timesteps: !!float 1e6
   policy: MultiInputPolicy
-  offline_dataset: "generated:FetchPickAndPlace-v4?n_steps=500000&seed=0"
+  # goals [gripper xyz, object xyz] for the env and the data (the env's reward and success unchanged), the goal test
+  # on the whole vector, and FetchReach's low-level settings: the object moved in 82-94 % of the episodes and 0.17
+  # mean success at 40k steps, against 0-2 % and 0.03 on the env's goals (benchmark.md, FetchPickAndPlace)
+  env_wrapper: sb3_diffsubgoal.envs.gripper_goal.GripperInGoal
+  offline_dataset: "generated:FetchPickAndPlace-v4?n_steps=500000&seed=0&goals=gripper_in_goal"
+  goal_threshold: 0.05
+  normalize_low_level: true
+  gamma: 0.95
+  learning_rate: !!float 1e-3
   replay_buffer_class: DiffSubgoalHerReplayBuffer
   subgoal_steps: 15
   pretrain_steps: 20000
