@@ -96,8 +96,8 @@ FetchPickAndPlace-v4:
   n_timesteps: !!float 1e6
   policy: MultiInputPolicy
   # goals [gripper xyz, object xyz] for the env and the data (the env's reward and success unchanged), the goal test
-  # on the whole vector, and FetchReach's low-level settings: the object moved in 82-94 % of the episodes and 0.17
-  # mean success at 40k steps, against 0-2 % and 0.03 on the env's goals (benchmark.md, FetchPickAndPlace)
+  # on the whole vector, and FetchReach's low-level settings: 0.59 mean success at 80k steps (3 seeds), where on the
+  # env's goals the object was moved in 0-2 % of the episodes and success stayed at 0.03 (benchmark.md)
   env_wrapper: sb3_diffsubgoal.envs.gripper_goal.GripperInGoal
   offline_dataset: "generated:FetchPickAndPlace-v4?n_steps=500000&seed=0&goals=gripper_in_goal"
   goal_threshold: 0.05
