@@ -287,6 +287,15 @@ GRIDS = {
         cell_args="--steps 40000 --eval-freq 10000 --gripper-in-goal",
         variants=(("gripper_in_goal", algo_kwargs_argument({**FETCHREACH_TUNED, "goal_threshold": 0.05})),),
     ),
+    # Which half of that change matters: the gripper in the goal with the env's own goal test (compute_reward, the
+    # object's part only; no goal_threshold), so V and the low level's HER reward ignore the gripper
+    "fetchpickandplace_gripper_goal_object_test": Grid(
+        envs=("FetchPickAndPlace-v4",),
+        algos=("diffsubgoal",),
+        seeds=(0, 1, 2),
+        cell_args="--steps 40000 --eval-freq 10000 --gripper-in-goal",
+        variants=(("gripper_in_goal_object_test", algo_kwargs_argument(FETCHREACH_TUNED)),),
+    ),
     # The paper-envs baselines of that comparison: SB3 SAC (no HER) and SAC+HER+RND with rl-zoo3's FetchReach gamma and
     # learning rate (raw inputs: the harness has no VecNormalize), the same budget and seeds
     "fetchpickandplace_baselines": Grid(
