@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Callable
 from typing import TypeAlias, TypeGuard
 
 import gymnasium as gym
+import numpy as np
 from gymnasium import spaces
 
 from sb3_diffsubgoal.datasets.cache import check_generation_parameters, ensure_cached
@@ -30,8 +32,6 @@ DatasetSource: TypeAlias = str | os.PathLike | ObservationDataset
 
 GENERATED_PREFIX = "generated:"
 _SOURCE_PARAMETERS = ("n_steps", "seed", "goals")
-# ``goals=<name>``: the generated data's goals converted for an env whose goal space a wrapper widened (convert_goals)
-GOAL_CONVERSIONS = ("gripper_in_goal",)
 
 
 class GeneratedSource(str):
@@ -43,7 +43,7 @@ class GeneratedSource(str):
     :param env_id: Its env id
     :param n_steps: Its number of env steps
     :param seed: Its generator seed
-    :param goals: The goal conversion it asks for (a key of ``GOAL_CONVERSIONS``), or None
+    :param goals: The goal conversion it asks for (a name of :func:`goal_conversions`), or None
     """
 
     env_id: str
@@ -114,8 +114,8 @@ def _parse_source(source: str) -> tuple[str, int, int, str | None]:
         if key in values or (key == "goals" and goals is not None):
             raise ValueError(f"dataset source {source!r}: parameter {key!r} is given twice")
         if key == "goals":
-            if text not in GOAL_CONVERSIONS:
-                raise ValueError(f"dataset source {source!r}: unknown goals={text!r} (known: {', '.join(GOAL_CONVERSIONS)})")
+            if text not in goal_conversions():
+                raise ValueError(f"dataset source {source!r}: unknown goals={text!r} (known: {', '.join(goal_conversions())})")
             goals = text
             continue
         try:
@@ -190,10 +190,10 @@ def _check_generated_observations(source: GeneratedSource, observation_space: sp
     if not isinstance(observation_space, spaces.Dict):
         return
     shapes = dict(_generated_observation_shapes(source.env_id))
-    if source.goals == "gripper_in_goal":
-        from sb3_diffsubgoal.envs.gripper_goal import GRIPPER_POSITION
-
-        shapes["achieved_goal"] = shapes["desired_goal"] = (GRIPPER_POSITION.stop + shapes["achieved_goal"][0],)
+    if source.goals is not None:  # the converted goals' dim: the conversion applied to a two-state stand-in
+        observation, goal = np.zeros((2, *shapes["observation"])), np.zeros((2, *shapes["achieved_goal"]))
+        stand_in = ObservationDataset(observation, goal, np.array([2]))
+        shapes["achieved_goal"] = shapes["desired_goal"] = (convert_goals(stand_in, source.goals).goal_dim,)
     env_kwargs = dataset_env_kwargs(source.env_id)
     for key, shape in shapes.items():
         if key not in observation_space.spaces or observation_space[key].shape == shape:
@@ -298,20 +298,28 @@ def load_dataset_source(
     return dataset
 
 
+def goal_conversions() -> dict[str, Callable[[ObservationDataset], ObservationDataset]]:
+    """
+    The goal conversions a ``"generated:..."`` source may ask for with ``&goals=<name>``, by name: each gives the
+    generated data the goals of an env whose goal space a wrapper widened (``"gripper_in_goal"``:
+    :class:`~sb3_diffsubgoal.envs.gripper_goal.GripperInGoal`).
+
+    :return: ``{name: fn(dataset) -> dataset}``
+    """
+    from sb3_diffsubgoal.envs.gripper_goal import with_gripper_in_goal  # here: it imports the datasets package itself
+
+    return {"gripper_in_goal": with_gripper_in_goal}
+
+
 def convert_goals(dataset: ObservationDataset, goals: str | None) -> ObservationDataset:
     """
-    ``dataset`` with the goals of a ``goals=`` conversion (:data:`GOAL_CONVERSIONS`), or as it is for None.
+    ``dataset`` with the goals of a ``goals=`` conversion (:func:`goal_conversions`), or as it is for None.
 
     :param dataset: Data with the generator's goals
     :param goals: The conversion's name, or None
     :return: The converted dataset
     """
-    if goals is None:
-        return dataset
-    from sb3_diffsubgoal.envs.gripper_goal import with_gripper_in_goal  # imports the datasets package itself
-
-    conversions = {"gripper_in_goal": with_gripper_in_goal}
-    return conversions[goals](dataset)
+    return dataset if goals is None else goal_conversions()[goals](dataset)
 
 
 def resolve_dataset_source(source: str, cache_dir: str | os.PathLike | None = None) -> str:
