@@ -390,7 +390,11 @@ def run_cell(trial: optuna.Trial, grid: Grid, results: Path, cell_args: str) -> 
         command = [sys.executable, str(HERE / "train.py"), *arguments]
         trial.set_user_attr("command", " ".join(command))
         with open(log, "a") as handle:
-            environment = {**os.environ, PARENT_PID_VARIABLE: str(os.getpid())}  # the child dies with this worker
+            environment = {  # the child dies with this worker, and imports this checkout's package
+                **os.environ,
+                PARENT_PID_VARIABLE: str(os.getpid()),
+                "PYTHONPATH": os.pathsep.join(filter(None, [str(HERE.parent), os.environ.get("PYTHONPATH")])),
+            }
             done = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env=environment)
         if done.returncode != 0:
             raise RuntimeError(f"cell {name} failed with exit code {done.returncode}; see {log}")

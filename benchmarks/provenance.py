@@ -76,15 +76,37 @@ def _package_location() -> str | None:
     return None if module is None or module.__file__ is None else str(Path(module.__file__).resolve().parent)
 
 
+def check_package_is_this_checkout() -> None:
+    """
+    Refuse a run whose ``sb3_diffsubgoal`` is not the one in this checkout.
+
+    The recorded commit is this checkout's (the scripts'); with the package imported from elsewhere (an editable
+    install of another worktree, a regular install) it would name code that did not run.
+
+    :raises RuntimeError: naming both locations and how to run this checkout's package.
+    """
+    location = _package_location()
+    expected = (REPO / "sb3_diffsubgoal").resolve()
+    if location is not None and Path(location) != expected:
+        raise RuntimeError(
+            f"sb3_diffsubgoal is imported from {location}, not from this checkout's {expected}: the result would record "
+            f"this checkout's commit for code that is not it. Run with PYTHONPATH={REPO} (benchmarks/grid.py sets it for "
+            f"its cells) or install this checkout (pip install -e {REPO})."
+        )
+
+
 def provenance(command: list[str] | str, other_load: str | None = None) -> dict[str, Any]:
     """
     What produced a result: code, command, date, machine and load.
+
+    Refuses (:func:`check_package_is_this_checkout`) when the imported ``sb3_diffsubgoal`` is not this checkout's.
 
     :param command: The exact command line (``sys.orig_argv`` in a script), as an argv list or one string.
     :param other_load: Free text about other jobs sharing the machine; default: the ``BENCHMARK_OTHER_LOAD``
         environment variable, else "not stated". The load average at the call is recorded as well.
     :return: A JSON-serialisable dict with the keys of ``REQUIRED_KEYS`` and more.
     """
+    check_package_is_this_checkout()
     status = _git("status", "--porcelain", "--untracked-files=no")
     dirty_paths = None if status is None else [line[3:] for line in status.splitlines() if line.strip()]
     commit = _git("rev-parse", "HEAD")

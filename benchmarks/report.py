@@ -24,6 +24,7 @@ import glob
 import json
 import os
 import re
+import shlex
 import sys
 from collections import defaultdict
 from collections.abc import Sequence
@@ -474,6 +475,21 @@ def short_commit(block: dict | None) -> str:
     return ((block or {}).get("commit") or "unknown")[:7]
 
 
+def package_elsewhere(block: dict) -> str | None:
+    """
+    Where a run's ``sb3_diffsubgoal`` came from when that was not the checkout of its script (None when it was, or unknown).
+
+    The block's commit is the script's checkout's: such a run's package code is not that commit's. Runs from before
+    ``provenance`` refused this case record it only through ``sb3_diffsubgoal_imported_from``, ``command`` and ``cwd``.
+    """
+    imported_from, cwd, command = block.get("sb3_diffsubgoal_imported_from"), block.get("cwd"), block.get("command")
+    scripts = [word for word in shlex.split(command or "") if word.endswith(".py")]
+    if imported_from is None or cwd is None or not scripts:
+        return None
+    script_checkout = (Path(cwd) / scripts[0]).parent.parent  # benchmarks/<script>.py
+    return None if Path(imported_from).parent == script_checkout else imported_from
+
+
 def provenance_cell(block: dict | None) -> str:
     """A result's provenance in a few words: short commit, dirty flag, date or how it was reconstructed."""
     if not block:
@@ -481,8 +497,10 @@ def provenance_cell(block: dict | None) -> str:
     commit = short_commit(block)
     if block.get("recorded") == "at run time":
         dirty = " (dirty tree)" if block.get("dirty") else ""
+        package = package_elsewhere(block)
+        other_package = f" (scripts only: package imported from {package}, its commit not recorded)" if package else ""
         date, cpus, load = block.get("date_utc"), block.get("cpu_count"), block.get("other_load")
-        return f"{commit}{dirty}, {date}, {cpus} CPUs, other load: {load}"
+        return f"{commit}{dirty}{other_package}, {date}, {cpus} CPUs, other load: {load}"
     return f"{commit}, {block.get('recorded')}"
 
 

@@ -215,6 +215,24 @@ def test_grid_runs_a_part_of_its_variants_and_names_unknown_ones(tmp_path: Path)
     assert wrong.returncode != 0 and "--variants ['k7']: not variants of this grid" in wrong.stderr
 
 
+def test_grid_cells_import_the_package_of_the_grids_checkout(tmp_path: Path, monkeypatch) -> None:
+    """A worker started in a worktree runs its cells on that worktree's package, whatever is installed editable."""
+    grid_module = import_benchmark_script("grid")
+    monkeypatch.setenv("PYTHONPATH", "/somewhere/else")
+    seen: list[dict] = []
+
+    def fake_run(command, env, **kwargs):
+        seen.append(env)
+        raise KeyboardInterrupt  # stop here: only the child's environment matters
+
+    monkeypatch.setattr(grid_module.subprocess, "run", fake_run)
+    grid = grid_module.Grid(envs=("PointMaze_UMaze-v3",), algos=("sac",), seeds=(0,), cell_args=f"{TINY} --steps 400")
+    study = grid_module.open_study("checkout", grid, f"sqlite:///{tmp_path / 'grid.db'}", 60, 300)
+    with pytest.raises(KeyboardInterrupt):
+        grid_module.run_cell(study.ask(), grid, tmp_path, "")
+    assert seen[0]["PYTHONPATH"].split(os.pathsep) == [str(GRID.parent.parent), "/somewhere/else"]
+
+
 def test_a_failed_cell_does_not_stop_the_grid_and_is_queued_again(tmp_path: Path, monkeypatch) -> None:
     grid_module = import_benchmark_script("grid")
     monkeypatch.setenv("PYTHONPATH", str(REPO))

@@ -103,6 +103,31 @@ def test_other_load_defaults_to_the_environment(monkeypatch):
     assert provenance.provenance("x")["other_load"] == "not stated"
 
 
+def test_provenance_refuses_a_package_from_another_checkout(monkeypatch):
+    """A worktree's script with the package of another checkout (an editable install elsewhere) would record the
+    worktree's commit for code that is not it: refused before the run, naming both places."""
+    import sb3_diffsubgoal
+
+    assert Path(sb3_diffsubgoal.__file__).resolve().parent == REPO / "sb3_diffsubgoal"
+    provenance.check_package_is_this_checkout()  # the test run's own package: accepted
+    monkeypatch.setattr(provenance, "_package_location", lambda: "/elsewhere/main/sb3_diffsubgoal")
+    with pytest.raises(RuntimeError, match=r"imported from /elsewhere/main/sb3_diffsubgoal.*PYTHONPATH="):
+        provenance.provenance("python benchmarks/train.py")
+
+
+def test_report_flags_results_whose_package_came_from_another_checkout():
+    run = {"recorded": "at run time", "commit": "a" * 40, "date_utc": "d", "cpu_count": 2, "other_load": "none"}
+    same = {**run, "cwd": "/w/wt-A", "command": "python benchmarks/train.py --seed 0",
+            "sb3_diffsubgoal_imported_from": "/w/wt-A/sb3_diffsubgoal"}  # fmt: skip
+    absolute_script = {**same, "cwd": "/w/main", "command": "python /w/wt-A/benchmarks/train.py"}
+    other = {**same, "sb3_diffsubgoal_imported_from": "/w/main/sb3_diffsubgoal"}
+    assert report.package_elsewhere(same) is None and report.package_elsewhere(absolute_script) is None
+    assert report.package_elsewhere(run) is None  # not recorded: nothing to say
+    assert report.package_elsewhere(other) == "/w/main/sb3_diffsubgoal"
+    assert "scripts only: package imported from /w/main/sb3_diffsubgoal" in report.provenance_cell(other)
+    assert "scripts only" not in report.provenance_cell(same)
+
+
 def test_write_json_refuses_results_without_provenance(tmp_path):
     with pytest.raises(ValueError, match="provenance"):
         provenance.write_json(tmp_path / "r.json", {"x": 1})
