@@ -227,6 +227,14 @@ GRIDS = {
     "antmaze_medium": Grid(envs=("AntMaze_Medium-v5",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
     "fetchpickandplace": Grid(envs=("FetchPickAndPlace-v4",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
     "kitchen": Grid(envs=("FrankaKitchenGoal-v1",), algos=("diffsubgoal", "sac_her"), seeds=(0, 1, 2)),
+    # The kitchen at a session's compute: 50k of ENV_SETTINGS' 300k online steps, the shipped settings; success needs
+    # all four tasks, so train.py's evaluations also count the tasks done (tasks_completed)
+    "kitchen_50k": Grid(
+        envs=("FrankaKitchenGoal-v1",),
+        algos=("diffsubgoal", "sac_her"),
+        seeds=(0, 1, 2),
+        cell_args="--steps 50000 --eval-freq 10000",
+    ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
     # The paper's "RND" baseline (online SAC with the bonus, no HER) on the reach tasks, likewise

@@ -119,24 +119,29 @@ def label_order(name: str) -> tuple[int, str]:
     return (list(LABELS).index(name), name) if name in LABELS else (len(LABELS), name)
 
 
-def curve_matrix(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
-    """Steps (n_points,) and success rates (n_seeds, n_points), truncated to the shortest run."""
+# Numbers besides the success rate that train.py's evaluations average where the env reports them (its
+# EVALUATION_INFO_KEYS), with what they count
+CURVE_METRICS = {"tasks_completed": ("tasks done at the episode's end (of 4)", 4.0)}  # description, largest value
+
+
+def curve_matrix(runs: list[dict], key: str = "success_rate") -> tuple[np.ndarray, np.ndarray]:
+    """Steps (n_points,) and the curves' ``key`` (success rates: (n_seeds, n_points)), truncated to the shortest run."""
     length = min(len(run["curve"]) for run in runs)
     steps = np.array([point["steps"] for point in runs[0]["curve"][:length]])
-    success = np.array([[point["success_rate"] for point in run["curve"][:length]] for run in runs])
+    success = np.array([[point[key] for point in run["curve"][:length]] for run in runs])
     return steps, success
 
 
-def _success_figure():
-    """A figure of the learning-curve size with one axis of success rate in [0, 1]: ``(figure, axis)``."""
+def _success_figure(ylabel: str = "success rate (50 eval episodes)", top: float = 1.0):
+    """A figure of the learning-curve size with one axis of success rate in [0, 1] (or ``ylabel`` in [0, ``top``])."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     figure = Figure(figsize=(6, 4.6), layout="constrained")
     FigureCanvasAgg(figure)
     axis = figure.add_subplot()
-    axis.set_ylabel("success rate (50 eval episodes)")
-    axis.set_ylim(-0.02, 1.02)
+    axis.set_ylabel(ylabel)
+    axis.set_ylim(-0.02 * top, 1.02 * top)
     axis.grid(alpha=0.3)
     return figure, axis
 
@@ -145,7 +150,7 @@ def _seeds(n: int) -> str:
     return f"{n} seed{'s' if n > 1 else ''}"
 
 
-def plot_env(env: str, algos: dict[str, list[dict]], path: str, sort: bool = True) -> str:
+def plot_env(env: str, algos: dict[str, list[dict]], path: str, sort: bool = True, key: str = "success_rate") -> str:
     """
     Learning curves: success at each evaluation, mean over seeds with a 95 % t-interval band.
 
@@ -153,20 +158,23 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str, sort: bool = Tru
     :param algos: Runs by curve label (an algorithm of ``LABELS`` gets its fixed colour and label).
     :param path: PNG to write.
     :param sort: Curves in ``LABELS``' order (else in ``algos``' order).
+    :param key: What to draw: the success rate, or one of :data:`CURVE_METRICS`.
     :return: ``path``.
     """
-    figure, axis = _success_figure()
+    described, top = CURVE_METRICS.get(key, ("success rate", 1.0))
+    figure, axis = _success_figure(f"{described} (50 eval episodes)", top)
     curves = sorted(algos.items(), key=lambda item: label_order(item[0])) if sort else algos.items()
     fixed = {COLORS[label_order(algo)[0] % len(COLORS)] for algo in algos if algo in LABELS}
     spare = iter([color for color in COLORS if color not in fixed])  # for the curves of other labels
     for algo, runs in curves:
-        steps, success = curve_matrix(runs)
+        steps, success = curve_matrix(runs, key)
         mean, half_width = np.array([mean_and_ci(success[:, index]) for index in range(len(steps))]).T
         seeds = _seeds(len(runs))
         color = COLORS[label_order(algo)[0] % len(COLORS)] if algo in LABELS else next(spare, None)  # LABELS': fixed
         (line,) = axis.plot(steps, mean, marker="o", color=color, label=f"{LABELS.get(algo, algo)} ({seeds})")
         color = line.get_color()  # the band in its curve's colour, also where the colour cycle chose it
-        axis.fill_between(steps, np.clip(mean - half_width, 0, 1), np.clip(mean + half_width, 0, 1), color=color, alpha=0.2)
+        low, high = np.clip(mean - half_width, 0, top), np.clip(mean + half_width, 0, top)
+        axis.fill_between(steps, low, high, color=color, alpha=0.2)
     axis.set_xlabel("online env steps")
     axis.set_title(f"{env} (mean over seeds, shaded: 95 % t-interval)", fontsize=10)
     widest = max(len(label) for label in axis.get_legend_handles_labels()[1])
@@ -366,6 +374,29 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
             f"| {run_label(runs[0])} | {seeds} | {'; '.join(cells)} | {to[0.5]} | {to[0.8]} | {per_step:.1f} |"
             f" {pretrain:.0f} | {inputs} |"
         )
+    return "\n".join(lines)
+
+
+def recording(algos: dict[str, list[dict]], key: str) -> dict[str, list[dict]]:
+    """The algorithms (labels, as :func:`split_by_tag` gives them) whose every evaluation of every run recorded ``key``."""
+    split = split_by_tag(algos)
+    return {label: runs for label, runs in split.items() if all(key in point for run in runs for point in run["curve"])}
+
+
+def table_curve_metric(algos: dict[str, list[dict]], key: str) -> str:
+    """
+    One of :data:`CURVE_METRICS` at each evaluation, per algorithm (mean ± 95 % t-interval over seeds), for the
+    algorithms whose every evaluation recorded it.
+    """
+    lines = [f"| algorithm | seeds | {CURVE_METRICS[key][0]} at each eval: mean ± 95 % CI (t, over seeds) |", "|---|---|---|"]
+    recorded = recording(algos, key)
+    for _label, runs in sorted(recorded.items(), key=lambda item: (label_order(item[1][0]["algo"]), item[0])):
+        steps, values = curve_matrix(runs, key)
+        cells = []
+        for index, step in enumerate(steps):
+            mean, half_width = mean_and_ci(values[:, index])
+            cells.append(f"{_steps(int(step))}: {mean:.2f}" + (f" ± {half_width:.2f}" if len(runs) > 1 else ""))
+        lines.append(f"| {run_label(runs[0])} | {len(runs)} | {'; '.join(cells)} |")
     return "\n".join(lines)
 
 
@@ -968,6 +999,7 @@ COMPARISONS = {
     "maze": "pointmaze_large",
     "ultra": "pointmaze_ultra",
     "pick_and_place": "fetchpickandplace",
+    "kitchen": "kitchen",
 }
 
 # Re-runs of committed runs with newer code: section name -> results subfolder
@@ -1007,6 +1039,9 @@ def sections(folder: str) -> dict[str, str]:
         compared = load_results(os.path.join(folder, subfolder))
         for env, algos in sorted(compared.items()):
             out[f"{prefix}_{env_section(env)}"] = table_comparison(env, algos)
+            for key in CURVE_METRICS:
+                if recording(algos, key):
+                    out[f"{prefix}_{env_section(env)}_{key}"] = table_curve_metric(algos, key)
         if compared:
             out[f"{prefix}_runs"] = table_runs(compared) + "\n\n" + table_commands(compared)
     for name, subfolder in RERUNS.items():
@@ -1061,6 +1096,9 @@ def draw_figures(results: str, figures: str) -> list[str]:
     for prefix, subfolder in COMPARISONS.items():
         for env, algos in sorted(load_results(os.path.join(results, subfolder)).items()):
             drawn.append(plot_env(env, split_by_tag(algos), os.path.join(figures, f"{env}_{prefix}.png")))
+            for key in CURVE_METRICS:
+                if recorded := recording(algos, key):
+                    drawn.append(plot_env(env, recorded, os.path.join(figures, f"{env}_{prefix}_{key}.png"), key=key))
     for name, study in STUDIES.items():
         for env, variants in sorted(study.load(results).items()):
             for group, labelled in study.figure_groups(variants).items():

@@ -13,7 +13,8 @@ networks, batch size, learning starts, seed and step budget.
 Envs: PointMaze by default; any env with a dataset generator.
 One run per call (``benchmarks/grid.py`` runs a grid of them); ``benchmarks/report.py --write`` generates
 benchmark.md's tables from the JSON files. Every evaluation uses the same episodes (the eval env is reset with seed
-``10_000 + seed`` before each one).
+``10_000 + seed`` before each one); where the env's last step reports it, each point also averages
+``tasks_completed`` (the kitchen's tasks done, of four).
 
 With ``--checkpoint-dir`` a run saves its model, replay buffer (and RND state) and curve after every evaluation, and
 ``--resume`` continues a stopped run from its newest complete checkpoint, into the same result file, which lists the
@@ -52,7 +53,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_diffsubgoal import GCSL, RIS, DiffSubgoal, ExPLORe
-from sb3_diffsubgoal.common.evaluation import evaluate_success
+from sb3_diffsubgoal.common.evaluation import evaluate_episodes
 from sb3_diffsubgoal.common.rnd import RND, RNDRewardWrapper
 from sb3_diffsubgoal.common.wrappers import ScaleAction, TerminateWhenFlipped, TruncateWhenFlipped, make_goal_env
 from sb3_diffsubgoal.datasets import (
@@ -82,6 +83,9 @@ DIFFSUBGOAL_ALGORITHMS = ("diffsubgoal", "diffsubgoal_no_dataset")
 # SAC+RND (the paper's "RND" baseline: online SAC with the bonus, no HER) and SAC+HER+RND; the other SAC variants none.
 RND_ALGORITHMS = ("sac_rnd", "sac_her_rnd")  # SB3 SAC on the env wrapped in RNDRewardWrapper
 DEFAULT_RND_COEF = {"sac_rnd": 0.1, "sac_her_rnd": 0.1, "explore": 0.1}
+# Numbers an env's last step reports that each evaluation point averages beside the success rate, where the env has
+# them: the kitchen's count of its four tasks done, which tells partial progress where success (all four) is 0
+EVALUATION_INFO_KEYS = ("tasks_completed",)
 
 
 PARENT_PID_VARIABLE = "BENCHMARK_PARENT_PID"  # set by grid.py: the worker this run must not outlive
@@ -591,8 +595,8 @@ def main() -> None:
         train_seconds += elapsed
         done_steps += chunk
         eval_env.reset(seed=10_000 + args.seed)  # the same evaluation episodes at every point
-        success_rate = evaluate_success(model, eval_env, args.eval_episodes)
-        curve.append({"steps": done_steps, "success_rate": success_rate, "train_seconds": train_seconds})
+        evaluation = evaluate_episodes(model, eval_env, args.eval_episodes, info_keys=EVALUATION_INFO_KEYS)
+        curve.append({"steps": done_steps, **evaluation, "train_seconds": train_seconds})
         print(json.dumps({"algo": args.algo, "env": args.env, "seed": args.seed, **curve[-1]}), flush=True)
         if checkpoint is not None:
             checkpoint.save(model, curve, run_timings(args, pretrain_seconds, train_seconds, dataset_seconds, resumed_at), rnd)

@@ -338,6 +338,17 @@ def test_goal_cell_fixes_the_goal_and_unsuccess_drops_the_trajectories_reaching_
         train.corrupt_kwargs(parse(["--algo", "diffsubgoal", "--corrupt", "unsuccess"]), env)
 
 
+def test_kitchen_evaluations_count_the_tasks_done(tmp_path: Path) -> None:
+    """On the kitchen, where success needs all four tasks, each evaluation point also records the mean tasks done."""
+    tiny = "--steps 300 --eval-freq 300 --eval-episodes 2 --net-width 16 --batch-size 16 --learning-starts 100"
+    command = [sys.executable, str(TRAIN), "--algo", "sac", "--env", "FrankaKitchenGoal-v1", "--out-dir", str(tmp_path)]
+    command += tiny.split()
+    done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    (point,) = json.loads((tmp_path / "FrankaKitchenGoal-v1_sac_seed0.json").read_text())["curve"]
+    assert point["steps"] == 300 and 0.0 <= point["tasks_completed"] <= 4.0 and point["success_rate"] == 0.0
+
+
 def test_action_scale_scales_the_training_and_the_evaluation_env_alike(tmp_path: Path) -> None:
     """``--action-scale`` wraps the evaluation env (and so the training env built on it) in ``ScaleAction``, is a
     measured setting (1.0 for runs recorded before it existed), and is refused for algorithms that learn from the

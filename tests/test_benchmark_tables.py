@@ -202,12 +202,22 @@ def test_steps_to_and_ratio_follow_the_protocol():
 
 
 def write_run(
-    folder: Path, algo: str, seed: int, finals: list[float], tag: str = "", env: str = "PointMaze_Large-v3", **extra_args
+    folder: Path,
+    algo: str,
+    seed: int,
+    finals: list[float],
+    tag: str = "",
+    env: str = "PointMaze_Large-v3",
+    tasks_completed: list[float] | None = None,
+    **extra_args,
 ) -> None:
-    """A result file of train.py's layout, evaluated every 2000 steps with success ``finals``, with ``extra_args``."""
+    """A result file of train.py's layout, evaluated every 2000 steps with success ``finals`` (and the kitchen's
+    ``tasks_completed`` where given), with ``extra_args``."""
     args = {"steps": 2000 * len(finals), "eval_freq": 2000, "pretrain_steps": 10_000, "subgoal_steps": 25, **extra_args}
     args.update(tag=tag, dataset_steps=1000)
     curve = [{"steps": 2000 * (i + 1), "success_rate": value} for i, value in enumerate(finals)]
+    for point, tasks in zip(curve, tasks_completed or [], strict=False):
+        point["tasks_completed"] = tasks
     block = provenance.provenance("python benchmarks/train.py")
     data = {"algo": algo, "env": env, "seed": seed, "args": args, "curve": curve, "provenance": block}
     data.update(seconds_per_step_online=0.02, pretrain_seconds=1.0)
@@ -247,6 +257,23 @@ def test_a_comparison_keeps_two_variants_of_one_algorithm_apart(tmp_path):
     assert table[3].startswith("| DiffSubgoal (normalized) | 2 | 2k: 0.00 ± 0.00; 4k: 0.00 ± 0.00 | > 4k (> 1.00) |")
     split = report.split_by_tag(report.load_results(str(folder))[env])
     assert sorted(split) == ["DiffSubgoal (gripper_in_goal)", "DiffSubgoal (normalized)", "sac_her"]
+
+
+def test_the_kitchen_comparison_has_a_table_and_a_figure_of_the_tasks_done(tmp_path):
+    """Where the evaluations recorded ``tasks_completed`` (the kitchen), the comparison gets its table and curves too;
+    an algorithm whose runs did not record it is left out of that table, not shown as 0."""
+    results, env = tmp_path / "results", "FrankaKitchenGoal-v1"
+    write_run(results / "kitchen", "diffsubgoal", 0, [0.0, 0.0], env=env, tasks_completed=[0.5, 1.5])
+    write_run(results / "kitchen", "diffsubgoal", 1, [0.0, 0.0], env=env, tasks_completed=[0.5, 0.5])
+    write_run(results / "kitchen", "sac_her", 0, [0.0, 0.0], env=env, tasks_completed=[0.0, 0.25])
+    write_run(results / "kitchen", "sac", 0, [0.0, 0.0], env=env)  # from before train.py recorded it
+    generated = report.sections(str(results))
+    assert "kitchen_frankakitchengoal" in generated
+    table = generated["kitchen_frankakitchengoal_tasks_completed"].splitlines()
+    assert table[2] == "| DiffSubgoal | 2 | 2k: 0.50 ± 0.00; 4k: 1.00 ± 6.35 |"
+    assert table[3] == "| SB3 SAC+HER | 1 | 2k: 0.00; 4k: 0.25 |" and len(table) == 4
+    drawn = {Path(path).name for path in report.draw_figures(str(results), str(tmp_path / "figures"))}
+    assert {f"{env}_kitchen.png", f"{env}_kitchen_tasks_completed.png"} <= drawn
 
 
 def test_a_run_from_before_the_studied_argument_existed_counts_at_its_old_value(tmp_path):

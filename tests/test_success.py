@@ -36,3 +36,40 @@ def test_eval_callback_with_plain_gym_env_reports_success(trained, tmp_path):
     callback = EvalCallback(raw_env, eval_freq=50, n_eval_episodes=2, log_path=str(tmp_path), deterministic=True)
     model.learn(50, callback=callback, reset_num_timesteps=False)
     assert [len(successes) for successes in callback.evaluations_successes] == [2]
+
+
+class _CountingEnv(gym.Env):
+    """Episodes of two steps whose last info reports success in every second episode and a count of tasks done."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,))
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,))
+
+    def __init__(self, report_tasks: bool = True) -> None:
+        self.episode, self.t, self.report_tasks = -1, 0, report_tasks
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.episode, self.t = self.episode + 1, 0
+        return np.zeros(1, dtype=np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        info = {"is_success": self.episode % 2 == 1}
+        if self.report_tasks:
+            info["tasks_completed"] = self.episode % 3  # 0, 1, 2, 0, ...
+        return np.zeros(1, dtype=np.float32), 0.0, False, self.t == 2, info
+
+
+class _ZeroPolicy:
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return np.zeros((len(observation), 1), dtype=np.float32), state
+
+
+def test_evaluation_averages_the_last_steps_task_count_where_the_env_reports_it():
+    from sb3_diffsubgoal.common.evaluation import evaluate_episodes, evaluate_success
+
+    result = evaluate_episodes(_ZeroPolicy(), Monitor(_CountingEnv()), 6, info_keys=("tasks_completed", "absent"))
+    assert result == {"success_rate": 0.5, "tasks_completed": 1.0}  # episodes 0-5: counts 0 1 2 0 1 2
+    result = evaluate_episodes(_ZeroPolicy(), Monitor(_CountingEnv(report_tasks=False)), 4, info_keys=("tasks_completed",))
+    assert result == {"success_rate": 0.5}
+    assert evaluate_success(_ZeroPolicy(), Monitor(_CountingEnv()), 4) == 0.5

@@ -78,28 +78,51 @@ def rollout_with_subgoals(model: BaseAlgorithm, env: gym.Env, seed: int) -> Subg
     }
 
 
-def evaluate_success(model: BaseAlgorithm, env: gym.Env | VecEnv, n_episodes: int) -> float:
+def evaluate_episodes(
+    model: BaseAlgorithm, env: gym.Env | VecEnv, n_episodes: int, info_keys: tuple[str, ...] = ()
+) -> dict[str, float]:
     """
-    Success rate of deterministic episodes, run with SB3's ``evaluate_policy`` (which carries the subgoal state
-    between steps as EvalCallback does).
+    Success rate of deterministic episodes, and the means of chosen numbers the episodes' last steps report, run with
+    SB3's ``evaluate_policy`` (which carries the subgoal state between steps as EvalCallback does).
 
     :param model: A trained model.
     :param env: The evaluation env; it must report ``info["is_success"]`` (e.g. made with
         :func:`~sb3_diffsubgoal.common.wrappers.make_goal_env`).
     :param n_episodes: Number of episodes.
-    :return: The fraction of episodes whose last step reports success.
+    :param info_keys: Keys of the last step's info to average over the episodes, e.g. ``"tasks_completed"`` of
+        :class:`~sb3_diffsubgoal.envs.kitchen.FrankaKitchenGoalEnv`; a key that some episode's last info lacks is
+        left out of the result (an env that does not report it).
+    :return: ``success_rate`` (the fraction of episodes whose last step reports success) and each reported key's mean.
     """
     successes: list[bool] = []
+    reported: dict[str, list[float]] = {key: [] for key in info_keys}
 
     def record(local_vars: dict[str, Any], _globals: dict[str, Any]) -> None:
         """
-        ``evaluate_policy`` callback: record the success of every episode that ends.
+        ``evaluate_policy`` callback: record the success, and the chosen info numbers, of every episode that ends.
 
         :param local_vars: Local variables of ``evaluate_policy`` (``done`` and ``info`` of one env).
         :param _globals: Global variables of ``evaluate_policy`` (unused).
         """
         if local_vars["done"]:
-            successes.append(bool(local_vars["info"].get("is_success", False)))
+            info = local_vars["info"]
+            successes.append(bool(info.get("is_success", False)))
+            for key in info_keys:
+                if key in info:
+                    reported[key].append(float(info[key]))
 
     evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True, callback=record)
-    return float(np.mean(successes))
+    means = {key: float(np.mean(values)) for key, values in reported.items() if len(values) == len(successes)}
+    return {"success_rate": float(np.mean(successes)), **means}
+
+
+def evaluate_success(model: BaseAlgorithm, env: gym.Env | VecEnv, n_episodes: int) -> float:
+    """
+    Success rate of deterministic episodes (:func:`evaluate_episodes` without info numbers).
+
+    :param model: A trained model.
+    :param env: The evaluation env; it must report ``info["is_success"]``.
+    :param n_episodes: Number of episodes.
+    :return: The fraction of episodes whose last step reports success.
+    """
+    return evaluate_episodes(model, env, n_episodes)["success_rate"]
