@@ -609,6 +609,56 @@ def test_ant_flips_runs_a_saved_her_model_at_its_action_scale(tmp_path: Path) ->
                         "guidance_reward": None}  # SB3 SAC+HER: no guidance rewards stored  # fmt: skip
 
 
+def test_kitchen_tasks_tells_a_task_done_on_the_way_from_one_done_at_the_end() -> None:
+    """Per task: done at the end, done at some step, and how far its object's joints moved from the first state."""
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+
+    kitchen_tasks = import_benchmark_script("kitchen_tasks")
+    kitchen = make_goal_env("FrankaKitchenGoal-v1").unwrapped
+    desired = kitchen.goal
+    achieved = np.repeat(desired[None] + 1.0, 4, axis=0)  # every task far from its target
+    microwave, kettle = kitchen_tasks.goal_slices(kitchen.tasks)[:2]
+    achieved[2, microwave] = desired[microwave]  # the microwave done at step 2 only
+    achieved[3, kettle] = desired[kettle]  # the kettle done at the end
+    arm = np.zeros((4, 7))
+    arm[1, 0] = 0.5
+    record = kitchen_tasks.episode_record(kitchen, achieved, arm, desired)
+    assert record["tasks_done_at_end"] == 1 and record["largest_arm_joint_travel"] == 0.5
+    assert record["tasks"]["microwave"] == {"done_at_end": False, "done_at_any_step": True, "largest_move": 1.0}
+    assert record["tasks"]["kettle"]["done_at_end"] and record["tasks"]["kettle"]["largest_move"] == pytest.approx(7**0.5)
+    assert record["tasks"]["light switch"] == {"done_at_end": False, "done_at_any_step": False, "largest_move": 0.0}
+    summary = kitchen_tasks.summarise([record, kitchen_tasks.episode_record(kitchen, achieved[:2], arm[:2], desired)])
+    assert summary["mean_tasks_done_at_end"] == 0.5 and summary["per_task"]["microwave"] == {
+        "episodes_done_at_end": 0.0, "episodes_done_at_any_step": 0.5, "episodes_object_moved": 0.5}  # fmt: skip
+
+
+def test_kitchen_tasks_runs_a_saved_model_and_counts_its_data(tmp_path: Path) -> None:
+    from stable_baselines3 import SAC, HerReplayBuffer
+
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets import generate_dataset
+
+    env = make_goal_env("FrankaKitchenGoal-v1")
+    model = SAC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, buffer_size=1000, learning_starts=100,
+                policy_kwargs=dict(net_arch=[16]), batch_size=8, device="cpu")  # fmt: skip
+    model.learn(20)
+    model.save(tmp_path / "model.zip")
+    generate_dataset("FrankaKitchenGoal-v1", 600, seed=0).save(tmp_path / "data.npz")
+    output = tmp_path / "tasks.json"
+    command = [sys.executable, str(REPO / "benchmarks" / "kitchen_tasks.py"), "--model", str(tmp_path / "model.zip"),
+               "--algo", "sac_her", "--env", "FrankaKitchenGoal-v1", "--episodes", "1", "--dataset",
+               str(tmp_path / "data.npz"), "--output", str(output)]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(output.read_text())
+    assert result["model_algo"] == "sac_her" and result["model_steps"] == 20 and len(result["episodes"]) == 1
+    assert set(result["per_task"]) == {"microwave", "kettle", "light switch", "slide cabinet"}
+    assert result["dataset"]["episodes"] == 3  # 600 steps of 280-step episodes: 280 + 280 + 40
+    assert result["dataset"]["median_largest_arm_joint_travel"] > 0.1  # the scripted arm moves
+    wrong = subprocess.run([*command[:7], "FetchReach-v4", *command[8:]], capture_output=True, text=True, env=_environment())
+    assert wrong.returncode != 0 and "--env must be FrankaKitchenGoal-v1, got FetchReach-v4" in wrong.stderr
+
+
 def test_object_motion_tells_a_moved_object_from_one_left_alone() -> None:
     """``object_motion``: an object shifted 5 cm along x and lifted 3 cm at the first step is moved and lifted."""
     import mujoco
