@@ -231,7 +231,7 @@ GRIDS = {
     # all four tasks, so train.py's evaluations also count the tasks done (tasks_completed)
     "kitchen_50k": Grid(
         envs=("FrankaKitchenGoal-v1",),
-        algos=("diffsubgoal", "sac_her"),
+        algos=("diffsubgoal", "sac_her", "sac_her_rnd", "sac"),
         seeds=(0, 1, 2),
         cell_args="--steps 50000 --eval-freq 10000",
     ),

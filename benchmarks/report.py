@@ -793,6 +793,41 @@ def table_object_motion(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def table_kitchen_tasks(results: list[dict]) -> str:
+    """
+    One row per ``benchmarks/kitchen_tasks.py`` file, and one for its prior data: per kitchen task, the share of the
+    episodes that did it at the end / at any step / moved its object.
+    """
+    tasks = list(results[0]["per_task"])
+    lines = [
+        "| episodes of | seed | online steps | episodes | mean tasks done at the end | median arm joint travel (rad) | "
+        + " | ".join(f"{task}: done at end / at any step / object moved" for task in tasks)
+        + " | provenance |",
+        "|---|---|---|---|---|---|" + "---|" * len(tasks) + "---|",
+    ]
+
+    def row(name: str, seed: int, steps: str, episodes: int, counts: dict, provenance: str) -> str:
+        shares = [counts["per_task"][task] for task in tasks]
+        cells = " | ".join(
+            f"{share['episodes_done_at_end']:.2f} / {share['episodes_done_at_any_step']:.2f} /"
+            f" {share['episodes_object_moved']:.2f}"
+            for share in shares
+        )
+        return (
+            f"| {name} | {seed} | {steps} | {episodes} | {counts['mean_tasks_done_at_end']:.2f} |"
+            f" {counts['median_largest_arm_joint_travel']:.2f} | {cells} | {provenance} |"
+        )
+
+    for result in sorted(results, key=lambda result: (label_order(result["model_algo"]), result["seed"])):
+        algo, provenance = result["model_algo"], provenance_cell(result.get("provenance"))
+        steps = f"{result['model_steps']:,}"
+        lines.append(row(LABELS.get(algo, algo), result["seed"], steps, len(result["episodes"]), result, provenance))
+        if result.get("dataset"):
+            data = result["dataset"]
+            lines.append(row("its prior data", result["seed"], "-", data["episodes"], data, provenance))
+    return "\n".join(lines)
+
+
 def table_guidance_and_approach(results: list[dict]) -> str:
     """One row per ``object_motion.py --replay-buffer`` file: what DiffSubgoal's guidance reward paid for approaching."""
     rows = [result for result in results if result.get("training_steps")]
@@ -854,6 +889,7 @@ OTHER_TABLES = {
     "object_motion": ("fetchpickandplace/object_motion_*.json", table_object_motion),
     # what DiffSubgoal's guidance reward paid its low level for approaching the object (object_motion.py --replay-buffer)
     "object_motion_guidance": ("fetchpickandplace/object_motion_*.json", table_guidance_and_approach),
+    "kitchen_tasks": ("kitchen/kitchen_tasks_*.json", table_kitchen_tasks),
 }
 
 

@@ -424,6 +424,21 @@ def test_the_object_motion_table_reads_object_motion_files():
     assert "| 5.1 | 0.90 | 1.2 | 0.37 |" in report.table_object_motion([gripper_goal]).splitlines()[2]
 
 
+def test_the_kitchen_tasks_table_has_a_row_per_model_and_one_for_its_data():
+    def counts(done: float) -> dict:
+        share = {"episodes_done_at_end": done, "episodes_done_at_any_step": 0.5, "episodes_object_moved": 0.75}
+        return {"mean_tasks_done_at_end": done, "median_largest_arm_joint_travel": 1.25,
+                "per_task": {"microwave": share, "kettle": share}}  # fmt: skip
+
+    result = {"env": "FrankaKitchenGoal-v1", "model_algo": "diffsubgoal", "seed": 0, "model_steps": 50_000,
+              "episodes": [{}] * 50, **counts(0.0), "dataset": {"episodes": 357, **counts(0.25)}}  # fmt: skip
+    header, _, model, data = report.table_kitchen_tasks([result]).splitlines()
+    assert "| microwave: done at end / at any step / object moved | kettle: done at end" in header
+    assert model.startswith("| DiffSubgoal | 0 | 50,000 | 50 | 0.00 | 1.25 | 0.00 / 0.50 / 0.75 | 0.00 / 0.50 / 0.75 |")
+    assert data.startswith("| its prior data | 0 | - | 357 | 0.25 | 1.25 | 0.25 / 0.50 / 0.75 |")
+    assert report.table_kitchen_tasks([{**result, "dataset": None}]).count("\n") == 2
+
+
 def test_the_guidance_and_approach_table_has_a_row_per_file_with_a_replay_buffer():
     bands = {"0-5 cm": {"transitions": 676, "correlation": 0.21}, ">= 20 cm": {"transitions": 12, "correlation": None}}
     paid = {"online_transitions": 40_000, "share_subgoal_met": 0.49, "correlation_with_distance_closed": bands}
