@@ -161,8 +161,12 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str, sort: bool = Tru
     :param key: What to draw: the success rate, or one of :data:`CURVE_METRICS`.
     :return: ``path``.
     """
-    described, top = CURVE_METRICS.get(key, ("success rate", 1.0))
-    figure, axis = _success_figure(f"{described} (50 eval episodes)", top)
+    if key == "success_rate":
+        figure, axis = _success_figure()
+        top = 1.0
+    else:
+        described, top = CURVE_METRICS[key]
+        figure, axis = _success_figure(f"{described}, 50 eval episodes", top)
     curves = sorted(algos.items(), key=lambda item: label_order(item[0])) if sort else algos.items()
     fixed = {COLORS[label_order(algo)[0] % len(COLORS)] for algo in algos if algo in LABELS}
     spare = iter([color for color in COLORS if color not in fixed])  # for the curves of other labels
