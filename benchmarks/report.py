@@ -284,6 +284,16 @@ def mean_and_ci(values: np.ndarray) -> tuple[float, float]:
     return float(mean[0]), float(half_width[0])
 
 
+def evaluation_cells(steps: np.ndarray, values: np.ndarray) -> list[str]:
+    """``"<steps>: mean ± half-width"`` per evaluation of ``values`` (n_seeds, n_points); no interval from one seed."""
+    cells = []
+    for index, step in enumerate(steps):
+        mean, half_width = mean_and_ci(values[:, index])
+        interval = f" ± {half_width:.2f}" if len(values) > 1 else ""
+        cells.append(f"{_steps(int(step))}: {mean:.2f}{interval}")
+    return cells
+
+
 def offline_seconds(run: dict) -> float:
     """
     A run's "pretraining s": its offline phase plus generating its dataset when the cache did not hold it. ``train.py``
@@ -360,11 +370,7 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
         missing = sorted(set(planned_seeds) - {run["seed"] for run in runs})
         named = f"seed{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))}"
         seeds = f"{len(runs)}" + (f" ({named} missing)" if missing else "")
-        cells = []
-        for index, step in enumerate(steps):
-            mean, half_width = mean_and_ci(success[:, index])
-            interval = f" ± {half_width:.2f}" if len(runs) > 1 else ""  # no interval from one seed
-            cells.append(f"{_steps(int(step))}: {mean:.2f}{interval}")
+        cells = evaluation_cells(steps, success)
         to = {}
         for threshold in (0.5, 0.8):
             ratio = ratio_to_reference(steps, success, reference, threshold) if reference and algo != "sac_her" else "ref."
@@ -387,20 +393,15 @@ def recording(algos: dict[str, list[dict]], key: str) -> dict[str, list[dict]]:
     return {label: runs for label, runs in split.items() if all(key in point for run in runs for point in run["curve"])}
 
 
-def table_curve_metric(algos: dict[str, list[dict]], key: str) -> str:
+def table_curve_metric(recorded: dict[str, list[dict]], key: str) -> str:
     """
     One of :data:`CURVE_METRICS` at each evaluation, per algorithm (mean ± 95 % t-interval over seeds), for the
-    algorithms whose every evaluation recorded it.
+    algorithms that recorded it (``recorded``, as :func:`recording` gives them).
     """
     lines = [f"| algorithm | seeds | {CURVE_METRICS[key][0]} at each eval: mean ± 95 % CI (t, over seeds) |", "|---|---|---|"]
-    recorded = recording(algos, key)
     for _label, runs in sorted(recorded.items(), key=lambda item: (label_order(item[1][0]["algo"]), item[0])):
         steps, values = curve_matrix(runs, key)
-        cells = []
-        for index, step in enumerate(steps):
-            mean, half_width = mean_and_ci(values[:, index])
-            cells.append(f"{_steps(int(step))}: {mean:.2f}" + (f" ± {half_width:.2f}" if len(runs) > 1 else ""))
-        lines.append(f"| {run_label(runs[0])} | {len(runs)} | {'; '.join(cells)} |")
+        lines.append(f"| {run_label(runs[0])} | {len(runs)} | {'; '.join(evaluation_cells(steps, values))} |")
     return "\n".join(lines)
 
 
@@ -465,11 +466,7 @@ def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str, planned:
                 lines.append(f"| {env} | {shown} | 0{of_planned} | not run | - | - |")
                 continue
             steps, success = curve_matrix(runs)
-            cells = []
-            for index, step in enumerate(steps):
-                mean, half_width = mean_and_ci(success[:, index])
-                interval = f" ± {half_width:.2f}" if len(runs) > 1 else ""  # no interval from one seed
-                cells.append(f"{_steps(int(step))}: {mean:.2f}{interval}")
+            cells = evaluation_cells(steps, success)
             finals = ", ".join(f"{run['curve'][-1]['success_rate']:.2f} (seed {run['seed']})" for run in runs)
             lines.append(
                 f"| {env} | {shown} | {len(runs)}{of_planned} | {'; '.join(cells)} | {finals} |"
@@ -1080,8 +1077,8 @@ def sections(folder: str) -> dict[str, str]:
         for env, algos in sorted(compared.items()):
             out[f"{prefix}_{env_section(env)}"] = table_comparison(env, algos)
             for key in CURVE_METRICS:
-                if recording(algos, key):
-                    out[f"{prefix}_{env_section(env)}_{key}"] = table_curve_metric(algos, key)
+                if recorded := recording(algos, key):
+                    out[f"{prefix}_{env_section(env)}_{key}"] = table_curve_metric(recorded, key)
         if compared:
             out[f"{prefix}_runs"] = table_runs(compared) + "\n\n" + table_commands(compared)
     for name, subfolder in RERUNS.items():
