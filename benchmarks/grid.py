@@ -235,6 +235,15 @@ GRIDS = {
         seeds=(0, 1, 2),
         cell_args="--steps 50000 --eval-freq 10000",
     ),
+    # Whether DiffSubgoal's all-or-nothing goal test is what stops it in the kitchen: its low level on the env's count
+    # of tasks matched (relabel_reward="env", the reward SB3 SAC+HER learns from) instead of 0 / -1 on matching all
+    "kitchen_50k_count_reward": Grid(
+        envs=("FrankaKitchenGoal-v1",),
+        algos=("diffsubgoal",),
+        seeds=(0, 1, 2),
+        cell_args="--steps 50000 --eval-freq 10000",
+        variants=(("count_reward", algo_kwargs_argument({"replay_buffer_kwargs": {"relabel_reward": "env"}})),),
+    ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
     # The paper's "RND" baseline (online SAC with the bonus, no HER) on the reach tasks, likewise
