@@ -235,14 +235,15 @@ GRIDS = {
         seeds=(0, 1, 2),
         cell_args="--steps 50000 --eval-freq 10000",
     ),
-    # Whether DiffSubgoal's all-or-nothing goal test is what stops it in the kitchen: its low level on the env's count
-    # of tasks matched (relabel_reward="env", the reward SB3 SAC+HER learns from) instead of 0 / -1 on matching all
-    "kitchen_50k_count_reward": Grid(
+    # DiffSubgoal in the kitchen with k = 100: at the shipped k = 25 the data's state k steps ahead moves no task's
+    # object in 88 % of the steps, and the trained high level's subgoals ask for no move in 97 % (kitchen_tasks.py);
+    # at k = 100 the data's ask for one in 39 %
+    "kitchen_50k_k100": Grid(
         envs=("FrankaKitchenGoal-v1",),
         algos=("diffsubgoal",),
         seeds=(0, 1, 2),
         cell_args="--steps 50000 --eval-freq 10000",
-        variants=(("count_reward", algo_kwargs_argument({"replay_buffer_kwargs": {"relabel_reward": "env"}})),),
+        variants=subgoal_step_variants(100),
     ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
