@@ -4,8 +4,11 @@ only when the microwave, kettle, light switch and slide cabinet are all at their
 not say whether the arm touches anything. The model (a ``benchmarks/train.py`` cell's checkpoint) runs the episodes
 of that cell's evaluations (one reset with ``10_000 + seed``, then unseeded resets) deterministically; per episode and
 task: whether the task was done at the end and at any step, how far its object's joints moved from the reset, and
-how far the arm's joints travelled. With ``--dataset`` the same counts for the cell's prior data, episode by episode,
-say what the data show of each task.
+how far the arm's joints travelled. For a DiffSubgoal model also what its subgoals asked: the share of steps whose
+pursued subgoal the current state already meets (the env's test: every task's elements within 0.3), and per task the
+share whose subgoal puts that task's object elsewhere than it is (farther than 0.3). With ``--dataset`` the same counts
+for the cell's prior data, episode by episode, say what the data show of each task, and (for a DiffSubgoal model) the
+same subgoal shares for the states k steps ahead in the data, the targets its high level was trained on.
 
     python benchmarks/kitchen_tasks.py --model <results>/checkpoints/FrankaKitchenGoal-v1_diffsubgoal_seed0/model.zip \
         --env FrankaKitchenGoal-v1 --seed 0 --dataset <results>/datasets/FrankaKitchenGoal-v1_100000_seed1000.npz \
@@ -22,7 +25,7 @@ from train import evaluation_env
 
 from sb3_diffsubgoal.common.evaluation import record_episode
 from sb3_diffsubgoal.datasets import load_dataset
-from sb3_diffsubgoal.envs.kitchen import KITCHEN_GOAL_ID, goal_slices
+from sb3_diffsubgoal.envs.kitchen import KITCHEN_GOAL_ID, TASK_THRESHOLD, goal_slices
 
 MOVED = 0.05  # a task object whose joints moved by more than this (L2, radians or metres) from the reset was touched
 ARM_JOINTS = slice(0, 7)  # the observation's first 7 entries: the arm's joint angles (then 2 finger joints)
@@ -50,21 +53,58 @@ def episode_record(kitchen, achieved: np.ndarray, arm: np.ndarray, desired: np.n
     }
 
 
+def subgoal_record(kitchen, achieved: np.ndarray, subgoals: np.ndarray) -> dict:
+    """
+    What the subgoals (T, G) pursued from the achieved goals (T, G) asked: the share of steps whose subgoal the state
+    already meets (the env's test, every task), and per task the share whose subgoal moves that task's object (its
+    elements farther than the task threshold from where they are).
+    """
+    met = kitchen.tasks_done(achieved, subgoals).all(-1)
+    asks = {
+        task: float(np.mean(np.linalg.norm(subgoals[:, part] - achieved[:, part], axis=-1) >= TASK_THRESHOLD))
+        for task, part in zip(kitchen.tasks, goal_slices(kitchen.tasks), strict=True)
+    }
+    return {"share_met_already": float(met.mean()), "share_asks_to_move": asks}
+
+
 def run_episode(model, env) -> dict:
-    """One deterministic episode from the env's next (unseeded) reset: what happened to each task's object."""
+    """
+    One deterministic episode from the env's next (unseeded) reset: what happened to each task's object, and what the
+    subgoals asked when the model pursues subgoals (its ``predict`` state holds them).
+    """
     episode = record_episode(model, env)
     achieved = np.array([observation["achieved_goal"] for observation in episode["observations"]])
     arm = np.array([observation["observation"][ARM_JOINTS] for observation in episode["observations"]])
-    return episode_record(env.unwrapped, achieved, arm, episode["observations"][0]["desired_goal"])
+    record = episode_record(env.unwrapped, achieved, arm, episode["observations"][0]["desired_goal"])
+    if episode["states"] and episode["states"][0] is not None:
+        subgoals = np.array([state[0][0] for state in episode["states"]])
+        record["subgoals"] = subgoal_record(env.unwrapped, achieved[:-1], subgoals)
+    return record
+
+
+def summarise_subgoals(records: list[dict]) -> dict:
+    """The mean over episodes of :func:`subgoal_record`'s shares."""
+    return {
+        "share_met_already": float(np.mean([record["share_met_already"] for record in records])),
+        "share_asks_to_move": {
+            task: float(np.mean([record["share_asks_to_move"][task] for record in records]))
+            for task in records[0]["share_asks_to_move"]
+        },
+    }
 
 
 def summarise(episodes: list[dict]) -> dict:
-    """Per task: the share of episodes that did it at the end, at any step, and that moved its object."""
+    """
+    Per task: the share of episodes that did it at the end, at any step, and that moved its object; with subgoals, the
+    mean of their shares (``subgoals``; None without).
+    """
 
     def share(task: str, test) -> float:
         return float(np.mean([test(episode["tasks"][task]) for episode in episodes]))
 
+    with_subgoals = [episode["subgoals"] for episode in episodes if "subgoals" in episode]
     return {
+        "subgoals": summarise_subgoals(with_subgoals) if with_subgoals else None,
         "mean_tasks_done_at_end": float(np.mean([episode["tasks_done_at_end"] for episode in episodes])),
         "median_largest_arm_joint_travel": float(np.median([episode["largest_arm_joint_travel"] for episode in episodes])),
         "per_task": {
@@ -78,16 +118,22 @@ def summarise(episodes: list[dict]) -> dict:
     }
 
 
-def dataset_tasks(path: str, env) -> dict:
-    """:func:`summarise` over the prior data's episodes (their achieved goals, the env's fixed task targets)."""
+def dataset_tasks(path: str, env, subgoal_steps: int | None) -> dict:
+    """
+    :func:`summarise` over the prior data's episodes (their achieved goals, the env's fixed task targets); with
+    ``subgoal_steps`` k, each state's subgoal is the episode's state k steps ahead (the last state near the end).
+    """
     dataset = load_dataset(path, env=env)
     starts = np.cumsum(dataset.episode_lengths)[:-1]
-    episodes = [
-        episode_record(env.unwrapped, achieved, observations[:, ARM_JOINTS], env.unwrapped.goal)
-        for achieved, observations in zip(
-            np.split(dataset.achieved_goal, starts), np.split(dataset.observation, starts), strict=True
-        )
-    ]
+    episodes = []
+    for achieved, observations in zip(
+        np.split(dataset.achieved_goal, starts), np.split(dataset.observation, starts), strict=True
+    ):
+        record = episode_record(env.unwrapped, achieved, observations[:, ARM_JOINTS], env.unwrapped.goal)
+        if subgoal_steps is not None:
+            ahead = achieved[np.minimum(np.arange(len(achieved)) + subgoal_steps, len(achieved) - 1)]
+            record["subgoals"] = subgoal_record(env.unwrapped, achieved, ahead)
+        episodes.append(record)
     return {"episodes": len(episodes), **summarise(episodes)}
 
 
@@ -100,8 +146,10 @@ def main() -> None:
     if args.env != KITCHEN_GOAL_ID:
         parser.error(f"--env must be {KITCHEN_GOAL_ID}, got {args.env}")
     env = evaluation_env(args)
-    data = dataset_tasks(args.dataset, env) if args.dataset else None
-    replay_and_write(args, load_cell_model(args, env), env, run_episode, summarise, model_algo=args.algo, dataset=data)
+    model = load_cell_model(args, env)
+    subgoal_steps = getattr(model, "subgoal_steps", None)  # DiffSubgoal's k
+    data = dataset_tasks(args.dataset, env, subgoal_steps) if args.dataset else None
+    replay_and_write(args, model, env, run_episode, summarise, model_algo=args.algo, subgoal_steps=subgoal_steps, dataset=data)
 
 
 if __name__ == "__main__":

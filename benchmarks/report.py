@@ -829,6 +829,33 @@ def table_kitchen_tasks(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def table_kitchen_subgoals(results: list[dict]) -> str:
+    """
+    One row per ``benchmarks/kitchen_tasks.py`` file of a model that pursues subgoals, and one for the targets its
+    prior data give its high level (the state k steps ahead): the share of steps whose subgoal the state meets already,
+    and per task the share whose subgoal moves that task's object.
+    """
+    rows = [result for result in results if result.get("subgoals")]
+    tasks = list(rows[0]["subgoals"]["share_asks_to_move"]) if rows else []
+    lines = [
+        "| subgoals of | seed | k | online steps | steps whose subgoal is met already | "
+        + " | ".join(f"steps whose subgoal moves the {task}" for task in tasks)
+        + " |",
+        "|---|---|---|---|---|" + "---|" * len(tasks),
+    ]
+
+    def row(name: str, seed: int, k: object, steps: str, shares: dict) -> str:
+        moves = " | ".join(f"{shares['share_asks_to_move'][task]:.3f}" for task in tasks)
+        return f"| {name} | {seed} | {k} | {steps} | {shares['share_met_already']:.3f} | {moves} |"
+
+    for result in sorted(rows, key=lambda result: (label_order(result["model_algo"]), result["seed"])):
+        algo, data, k = result["model_algo"], result.get("dataset") or {}, result.get("subgoal_steps", "-")
+        lines.append(row(LABELS.get(algo, algo), result["seed"], k, f"{result['model_steps']:,}", result["subgoals"]))
+        if data.get("subgoals"):
+            lines.append(row("its prior data, the state k steps ahead", result["seed"], k, "-", data["subgoals"]))
+    return "\n".join(lines)
+
+
 def table_guidance_and_approach(results: list[dict]) -> str:
     """One row per ``object_motion.py --replay-buffer`` file: what DiffSubgoal's guidance reward paid for approaching."""
     rows = [result for result in results if result.get("training_steps")]
@@ -891,6 +918,8 @@ OTHER_TABLES = {
     # what DiffSubgoal's guidance reward paid its low level for approaching the object (object_motion.py --replay-buffer)
     "object_motion_guidance": ("fetchpickandplace/object_motion_*.json", table_guidance_and_approach),
     "kitchen_tasks": ("kitchen/kitchen_tasks_*.json", table_kitchen_tasks),
+    # what the DiffSubgoal models' subgoals asked of the kitchen's objects, beside their data's k-step targets
+    "kitchen_subgoals": ("kitchen/kitchen_tasks_*.json", table_kitchen_subgoals),
 }
 
 

@@ -632,6 +632,46 @@ def test_kitchen_tasks_tells_a_task_done_on_the_way_from_one_done_at_the_end() -
         "episodes_done_at_end": 0.0, "episodes_done_at_any_step": 0.5, "episodes_object_moved": 0.5}  # fmt: skip
 
 
+def test_kitchen_tasks_tells_a_subgoal_that_moves_an_object_from_one_met_already() -> None:
+    """Per step: the subgoal met by the state (every task within 0.3) or asking one task's object to move."""
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+
+    kitchen_tasks = import_benchmark_script("kitchen_tasks")
+    kitchen = make_goal_env("FrankaKitchenGoal-v1").unwrapped
+    achieved = np.zeros((4, kitchen.goal.shape[0]))
+    subgoals = achieved.copy()
+    microwave, kettle = kitchen_tasks.goal_slices(kitchen.tasks)[:2]
+    subgoals[1, microwave] = 0.5  # the microwave's door farther than 0.3 from where it is
+    subgoals[2, kettle] = 0.2 / 7**0.5  # the kettle 0.2 away: within the threshold, met
+    subgoals[3, kettle] = 0.3 / 7**0.5 + 1e-6  # just past it
+    record = kitchen_tasks.subgoal_record(kitchen, achieved, subgoals)
+    assert record["share_met_already"] == 0.5
+    assert record["share_asks_to_move"] == {"microwave": 0.25, "kettle": 0.25, "light switch": 0.0, "slide cabinet": 0.0}
+    summary = kitchen_tasks.summarise_subgoals([record, kitchen_tasks.subgoal_record(kitchen, achieved, achieved)])
+    assert summary["share_met_already"] == 0.75 and summary["share_asks_to_move"]["microwave"] == 0.125
+
+
+def test_kitchen_tasks_reads_the_data_states_k_steps_ahead_as_their_subgoals(tmp_path: Path) -> None:
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets import generate_dataset
+
+    kitchen_tasks = import_benchmark_script("kitchen_tasks")
+    env = make_goal_env("FrankaKitchenGoal-v1")
+    generate_dataset("FrankaKitchenGoal-v1", 600, seed=0).save(tmp_path / "data.npz")  # episodes of 280, 280, 40 steps
+    achieved = kitchen_tasks.load_dataset(tmp_path / "data.npz", env=env).achieved_goal
+    records = []
+    for start, length in ((0, 281), (281, 281), (562, 41)):  # their states, the last one's included
+        ahead = start + np.minimum(np.arange(length) + 50, length - 1)  # near an episode's end: its last state
+        records.append(kitchen_tasks.subgoal_record(env.unwrapped, achieved[start : start + length], achieved[ahead]))
+    with_subgoals = kitchen_tasks.dataset_tasks(tmp_path / "data.npz", env, subgoal_steps=50)
+    assert with_subgoals["episodes"] == 3
+    expected = kitchen_tasks.summarise_subgoals(records)
+    assert with_subgoals["subgoals"]["share_met_already"] == pytest.approx(expected["share_met_already"])
+    assert with_subgoals["subgoals"]["share_asks_to_move"] == pytest.approx(expected["share_asks_to_move"])
+    assert with_subgoals["subgoals"]["share_asks_to_move"]["kettle"] > 0  # this seed's arm moves the kettle
+    assert kitchen_tasks.dataset_tasks(tmp_path / "data.npz", env, subgoal_steps=None)["subgoals"] is None
+
+
 def test_kitchen_tasks_runs_a_saved_model_and_counts_its_data(tmp_path: Path) -> None:
     from stable_baselines3 import SAC, HerReplayBuffer
 
@@ -655,6 +695,7 @@ def test_kitchen_tasks_runs_a_saved_model_and_counts_its_data(tmp_path: Path) ->
     assert set(result["per_task"]) == {"microwave", "kettle", "light switch", "slide cabinet"}
     assert result["dataset"]["episodes"] == 3  # 600 steps of 280-step episodes: 280 + 280 + 40
     assert result["dataset"]["median_largest_arm_joint_travel"] > 0.1  # the scripted arm moves
+    assert result["subgoals"] is None and result["subgoal_steps"] is None  # SAC+HER pursues no subgoals
     wrong = subprocess.run([*command[:7], "FetchReach-v4", *command[8:]], capture_output=True, text=True, env=_environment())
     assert wrong.returncode != 0 and "--env must be FrankaKitchenGoal-v1, got FetchReach-v4" in wrong.stderr
 

@@ -439,6 +439,20 @@ def test_the_kitchen_tasks_table_has_a_row_per_model_and_one_for_its_data():
     assert report.table_kitchen_tasks([{**result, "dataset": None}]).count("\n") == 2
 
 
+def test_the_kitchen_subgoals_table_has_a_row_per_subgoal_model_and_one_for_its_data_targets():
+    def shares(met: float) -> dict:
+        return {"share_met_already": met, "share_asks_to_move": {"microwave": 0.0, "kettle": 0.072}}
+
+    result = {"model_algo": "diffsubgoal", "seed": 1, "model_steps": 50_000, "subgoal_steps": 25,
+              "subgoals": shares(0.973), "dataset": {"episodes": 358, "subgoals": shares(0.882)}}  # fmt: skip
+    sac_her = {"model_algo": "sac_her", "seed": 0, "model_steps": 50_000, "subgoal_steps": None, "subgoals": None}
+    header, _, model, data = report.table_kitchen_subgoals([sac_her, result]).splitlines()
+    assert header.endswith("| steps whose subgoal moves the microwave | steps whose subgoal moves the kettle |")
+    assert model == "| DiffSubgoal | 1 | 25 | 50,000 | 0.973 | 0.000 | 0.072 |"
+    assert data == "| its prior data, the state k steps ahead | 1 | 25 | - | 0.882 | 0.000 | 0.072 |"
+    assert report.table_kitchen_subgoals([sac_her]).count("\n") == 1  # the header only
+
+
 def test_the_guidance_and_approach_table_has_a_row_per_file_with_a_replay_buffer():
     bands = {"0-5 cm": {"transitions": 676, "correlation": 0.21}, ">= 20 cm": {"transitions": 12, "correlation": None}}
     paid = {"online_transitions": 40_000, "share_subgoal_met": 0.49, "correlation_with_distance_closed": bands}
