@@ -118,23 +118,63 @@ def summarise(episodes: list[dict]) -> dict:
     }
 
 
+def indices_ahead(episode_lengths: np.ndarray, steps: int) -> np.ndarray:
+    """For each state of episodes laid end to end, the index of its episode's state ``steps`` ahead (or its last)."""
+    ends = np.repeat(np.cumsum(episode_lengths), episode_lengths) - 1
+    return np.minimum(np.arange(int(np.sum(episode_lengths))) + steps, ends)
+
+
 def dataset_tasks(path: str, env, subgoal_steps: int | None) -> dict:
     """
     :func:`summarise` over the prior data's episodes (their achieved goals, the env's fixed task targets); with
-    ``subgoal_steps`` k, each state's subgoal is the episode's state k steps ahead (the last state near the end).
+    ``subgoal_steps`` k, each state's subgoal is the episode's state k steps ahead (the last state near the end), as
+    the high level's targets are drawn.
     """
     dataset = load_dataset(path, env=env)
     starts = np.cumsum(dataset.episode_lengths)[:-1]
+    ahead = None if subgoal_steps is None else dataset.achieved_goal[indices_ahead(dataset.episode_lengths, subgoal_steps)]
     episodes = []
-    for achieved, observations in zip(
-        np.split(dataset.achieved_goal, starts), np.split(dataset.observation, starts), strict=True
+    for index, (achieved, observations) in enumerate(
+        zip(np.split(dataset.achieved_goal, starts), np.split(dataset.observation, starts), strict=True)
     ):
         record = episode_record(env.unwrapped, achieved, observations[:, ARM_JOINTS], env.unwrapped.goal)
-        if subgoal_steps is not None:
-            ahead = achieved[np.minimum(np.arange(len(achieved)) + subgoal_steps, len(achieved) - 1)]
-            record["subgoals"] = subgoal_record(env.unwrapped, achieved, ahead)
+        if ahead is not None:
+            record["subgoals"] = subgoal_record(env.unwrapped, achieved, np.split(ahead, starts)[index])
         episodes.append(record)
     return {"episodes": len(episodes), **summarise(episodes)}
+
+
+def data_values(model, path: str, env, chunk: int = 20_000) -> dict:
+    """
+    What a DiffSubgoal model's V says of its prior data, towards the env's goal g: the mean V(s, g) over the states
+    with each number of tasks done, and the mean advantage V(s_{t+k}, g) - V(s_t, g) of the high level's weighting
+    (section 3) over the pairs whose tasks done fall, stay or rise from s_t to the state k steps ahead.
+    """
+    dataset = load_dataset(path, env=env)
+    kitchen = env.unwrapped
+    goals = np.repeat(kitchen.goal[None], len(dataset.observation), axis=0)
+    observations = {"observation": dataset.observation, "achieved_goal": dataset.achieved_goal, "desired_goal": goals}
+    values = np.concatenate(
+        [
+            model.predict_value({key: array[start : start + chunk] for key, array in observations.items()})
+            for start in range(0, len(dataset.observation), chunk)
+        ]
+    )
+    done = kitchen.tasks_done(dataset.achieved_goal, kitchen.goal[None]).sum(-1)
+    ahead = indices_ahead(dataset.episode_lengths, model.subgoal_steps)
+    change, advantage = np.sign(done[ahead] - done), values[ahead] - values
+    signs = {"fall": -1, "stay": 0, "rise": 1}
+    return {
+        "value_by_tasks_done": {
+            str(count): {"states": int((done == count).sum()), "mean": float(values[done == count].mean())}
+            for count in np.unique(done)
+        },
+        "advantage_by_change": {
+            name: {"pairs": int((change == sign).sum()), "mean": float(advantage[change == sign].mean())}
+            for name, sign in signs.items()
+            if (change == sign).any()
+        },
+    }
 
 
 def main() -> None:
@@ -149,6 +189,8 @@ def main() -> None:
     model = load_cell_model(args, env)
     subgoal_steps = getattr(model, "subgoal_steps", None)  # DiffSubgoal's k
     data = dataset_tasks(args.dataset, env, subgoal_steps) if args.dataset else None
+    if data is not None and subgoal_steps is not None:
+        data["values"] = data_values(model, args.dataset, env)
     replay_and_write(args, model, env, run_episode, summarise, model_algo=args.algo, subgoal_steps=subgoal_steps, dataset=data)
 
 

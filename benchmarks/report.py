@@ -856,6 +856,32 @@ def table_kitchen_subgoals(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def table_kitchen_values(results: list[dict]) -> str:
+    """
+    One row per ``benchmarks/kitchen_tasks.py`` file with V over its prior data: mean V(s, g) by tasks done, and the
+    high level's mean advantage V(s_{t+k}, g) - V(s_t, g) by how the tasks done change over the k steps.
+    """
+    rows = [result for result in results if (result.get("dataset") or {}).get("values")]
+    lines = [
+        "| V of | seed | k | mean V(s, g) at 0 / 1 / 2 / 3 / 4 tasks done (states) |"
+        " mean V(s_{t+k}, g) - V(s_t, g) when the tasks done fall / stay / rise (pairs) |",
+        "|---|---|---|---|---|",
+    ]
+
+    def means(entries: dict, keys: list[str], count_name: str) -> str:
+        return " / ".join(
+            f"{entries[key]['mean']:+.2f} ({entries[key][count_name]:,})" if key in entries else "-" for key in keys
+        )
+
+    for result in sorted(rows, key=lambda result: (label_order(result["model_algo"]), result["seed"])):
+        values = result["dataset"]["values"]
+        by_done = means(values["value_by_tasks_done"], [str(count) for count in range(5)], "states")
+        by_change = means(values["advantage_by_change"], ["fall", "stay", "rise"], "pairs")
+        label = LABELS.get(result["model_algo"], result["model_algo"])
+        lines.append(f"| {label} | {result['seed']} | {result['subgoal_steps']} | {by_done} | {by_change} |")
+    return "\n".join(lines)
+
+
 def table_guidance_and_approach(results: list[dict]) -> str:
     """One row per ``object_motion.py --replay-buffer`` file: what DiffSubgoal's guidance reward paid for approaching."""
     rows = [result for result in results if result.get("training_steps")]
@@ -920,6 +946,8 @@ OTHER_TABLES = {
     "kitchen_tasks": ("kitchen/kitchen_tasks_*.json", table_kitchen_tasks),
     # what the DiffSubgoal models' subgoals asked of the kitchen's objects, beside their data's k-step targets
     "kitchen_subgoals": ("kitchen/kitchen_tasks_*.json", table_kitchen_subgoals),
+    # what their V says of their data's states and of the high level's k-step targets
+    "kitchen_values": ("kitchen/kitchen_tasks_*.json", table_kitchen_values),
 }
 
 

@@ -672,6 +672,31 @@ def test_kitchen_tasks_reads_the_data_states_k_steps_ahead_as_their_subgoals(tmp
     assert kitchen_tasks.dataset_tasks(tmp_path / "data.npz", env, subgoal_steps=None)["subgoals"] is None
 
 
+def test_kitchen_tasks_averages_v_over_the_data_by_tasks_done_and_their_change_k_steps_ahead(tmp_path: Path) -> None:
+    """With V = the number of tasks done, V's mean at c tasks done is c, and the advantage is the change in tasks."""
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets import generate_dataset
+
+    kitchen_tasks = import_benchmark_script("kitchen_tasks")
+    env = make_goal_env("FrankaKitchenGoal-v1")
+    kitchen = env.unwrapped
+
+    class TasksDoneValue:
+        subgoal_steps = 50
+
+        def predict_value(self, observation: dict) -> np.ndarray:
+            return kitchen.tasks_done(observation["achieved_goal"], observation["desired_goal"]).sum(-1).astype(float)
+
+    generate_dataset("FrankaKitchenGoal-v1", 1200, seed=3).save(tmp_path / "data.npz")
+    values = kitchen_tasks.data_values(TasksDoneValue(), str(tmp_path / "data.npz"), env, chunk=100)
+    by_done = values["value_by_tasks_done"]
+    assert sum(entry["states"] for entry in by_done.values()) == 1205  # 1200 steps in 5 episodes: their states
+    assert all(entry["mean"] == int(count) for count, entry in by_done.items()) and len(by_done) > 1
+    by_change = values["advantage_by_change"]
+    assert sum(entry["pairs"] for entry in by_change.values()) == 1205 and by_change["stay"]["mean"] == 0.0
+    assert by_change["rise"]["mean"] >= 1.0 and ("fall" not in by_change or by_change["fall"]["mean"] <= -1.0)
+
+
 def test_kitchen_tasks_runs_a_saved_model_and_counts_its_data(tmp_path: Path) -> None:
     from stable_baselines3 import SAC, HerReplayBuffer
 

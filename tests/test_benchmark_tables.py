@@ -453,6 +453,18 @@ def test_the_kitchen_subgoals_table_has_a_row_per_subgoal_model_and_one_for_its_
     assert report.table_kitchen_subgoals([sac_her]).count("\n") == 1  # the header only
 
 
+def test_the_kitchen_values_table_has_a_row_per_file_with_v_over_its_data():
+    by_done = {"0": {"states": 51027, "mean": -53.37}, "1": {"states": 44172, "mean": -50.41}}
+    by_change = {"stay": {"pairs": 88270, "mean": 0.55}, "rise": {"pairs": 9748, "mean": 1.484}}
+    values = {"value_by_tasks_done": by_done, "advantage_by_change": by_change}
+    result = {"model_algo": "diffsubgoal", "seed": 0, "subgoal_steps": 25, "dataset": {"values": values}}
+    header, _, row = report.table_kitchen_values([result, {"model_algo": "sac_her", "seed": 0, "dataset": {}}]).splitlines()
+    assert "at 0 / 1 / 2 / 3 / 4 tasks done" in header and "fall / stay / rise (pairs)" in header
+    assert (
+        row == "| DiffSubgoal | 0 | 25 | -53.37 (51,027) / -50.41 (44,172) / - / - / - | - / +0.55 (88,270) / +1.48 (9,748) |"
+    )
+
+
 def test_the_guidance_and_approach_table_has_a_row_per_file_with_a_replay_buffer():
     bands = {"0-5 cm": {"transitions": 676, "correlation": 0.21}, ">= 20 cm": {"transitions": 12, "correlation": None}}
     paid = {"online_transitions": 40_000, "share_subgoal_met": 0.49, "correlation_with_distance_closed": bands}
