@@ -53,18 +53,20 @@ def episode_record(kitchen, achieved: np.ndarray, arm: np.ndarray, desired: np.n
     }
 
 
-def subgoal_record(kitchen, achieved: np.ndarray, subgoals: np.ndarray) -> dict:
+def subgoal_record(kitchen, achieved: np.ndarray, subgoals: np.ndarray, desired: np.ndarray) -> dict:
     """
     What the subgoals (T, G) pursued from the achieved goals (T, G) asked: the share of steps whose subgoal the state
-    already meets (the env's test, every task), and per task the share whose subgoal moves that task's object (its
-    elements farther than the task threshold from where they are).
+    already meets (the env's test, every task), the share whose subgoal is the desired goal (G,) itself (the same test),
+    and per task the share whose subgoal moves that task's object (its elements farther than the task threshold from
+    where they are).
     """
     met = kitchen.tasks_done(achieved, subgoals).all(-1)
+    at_goal = kitchen.tasks_done(subgoals, desired[None]).all(-1)
     asks = {
         task: float(np.mean(np.linalg.norm(subgoals[:, part] - achieved[:, part], axis=-1) >= TASK_THRESHOLD))
         for task, part in zip(kitchen.tasks, goal_slices(kitchen.tasks), strict=True)
     }
-    return {"share_met_already": float(met.mean()), "share_asks_to_move": asks}
+    return {"share_met_already": float(met.mean()), "share_at_goal": float(at_goal.mean()), "share_asks_to_move": asks}
 
 
 def run_episode(model, env) -> dict:
@@ -78,14 +80,15 @@ def run_episode(model, env) -> dict:
     record = episode_record(env.unwrapped, achieved, arm, episode["observations"][0]["desired_goal"])
     if episode["states"] and episode["states"][0] is not None:
         subgoals = np.array([state[0][0] for state in episode["states"]])
-        record["subgoals"] = subgoal_record(env.unwrapped, achieved[:-1], subgoals)
+        desired = episode["observations"][0]["desired_goal"]
+        record["subgoals"] = subgoal_record(env.unwrapped, achieved[:-1], subgoals, desired)
     return record
 
 
 def summarise_subgoals(records: list[dict]) -> dict:
     """The mean over episodes of :func:`subgoal_record`'s shares."""
     return {
-        "share_met_already": float(np.mean([record["share_met_already"] for record in records])),
+        **{share: float(np.mean([record[share] for record in records])) for share in ("share_met_already", "share_at_goal")},
         "share_asks_to_move": {
             task: float(np.mean([record["share_asks_to_move"][task] for record in records]))
             for task in records[0]["share_asks_to_move"]
@@ -139,7 +142,8 @@ def dataset_tasks(path: str, env, subgoal_steps: int | None) -> dict:
     ):
         record = episode_record(env.unwrapped, achieved, observations[:, ARM_JOINTS], env.unwrapped.goal)
         if ahead is not None:
-            record["subgoals"] = subgoal_record(env.unwrapped, achieved, np.split(ahead, starts)[index])
+            targets = np.split(ahead, starts)[index]
+            record["subgoals"] = subgoal_record(env.unwrapped, achieved, targets, env.unwrapped.goal)
         episodes.append(record)
     return {"episodes": len(episodes), **summarise(episodes)}
 

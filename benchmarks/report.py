@@ -838,15 +838,17 @@ def table_kitchen_subgoals(results: list[dict]) -> str:
     rows = [result for result in results if result.get("subgoals")]
     tasks = list(rows[0]["subgoals"]["share_asks_to_move"]) if rows else []
     lines = [
-        "| subgoals of | seed | k | online steps | steps whose subgoal is met already | "
+        "| subgoals of | seed | k | online steps | steps whose subgoal is met already |"
+        " steps whose subgoal is the env's goal | "
         + " | ".join(f"steps whose subgoal moves the {task}" for task in tasks)
         + " |",
-        "|---|---|---|---|---|" + "---|" * len(tasks),
+        "|---|---|---|---|---|---|" + "---|" * len(tasks),
     ]
 
     def row(name: str, seed: int, k: object, steps: str, shares: dict) -> str:
         moves = " | ".join(f"{shares['share_asks_to_move'][task]:.3f}" for task in tasks)
-        return f"| {name} | {seed} | {k} | {steps} | {shares['share_met_already']:.3f} | {moves} |"
+        at_goal = f"{shares['share_at_goal']:.3f}" if "share_at_goal" in shares else "-"
+        return f"| {name} | {seed} | {k} | {steps} | {shares['share_met_already']:.3f} | {at_goal} | {moves} |"
 
     for result in sorted(rows, key=lambda result: (label_order(result["model_algo"]), result["seed"])):
         algo, data, k = result["model_algo"], result.get("dataset") or {}, result.get("subgoal_steps", "-")

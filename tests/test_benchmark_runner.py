@@ -644,11 +644,14 @@ def test_kitchen_tasks_tells_a_subgoal_that_moves_an_object_from_one_met_already
     subgoals[1, microwave] = 0.5  # the microwave's door farther than 0.3 from where it is
     subgoals[2, kettle] = 0.2 / 7**0.5  # the kettle 0.2 away: within the threshold, met
     subgoals[3, kettle] = 0.3 / 7**0.5 + 1e-6  # just past it
-    record = kitchen_tasks.subgoal_record(kitchen, achieved, subgoals)
-    assert record["share_met_already"] == 0.5
-    assert record["share_asks_to_move"] == {"microwave": 0.25, "kettle": 0.25, "light switch": 0.0, "slide cabinet": 0.0}
-    summary = kitchen_tasks.summarise_subgoals([record, kitchen_tasks.subgoal_record(kitchen, achieved, achieved)])
-    assert summary["share_met_already"] == 0.75 and summary["share_asks_to_move"]["microwave"] == 0.125
+    subgoals[0] = kitchen.goal  # the env's goal: every task at its target
+    record = kitchen_tasks.subgoal_record(kitchen, achieved, subgoals, kitchen.goal)
+    assert record["share_met_already"] == 0.25 and record["share_at_goal"] == 0.25
+    assert record["share_asks_to_move"] == {"microwave": 0.5, "kettle": 0.5, "light switch": 0.25, "slide cabinet": 0.25}
+    still = kitchen_tasks.subgoal_record(kitchen, achieved, achieved, kitchen.goal)
+    summary = kitchen_tasks.summarise_subgoals([record, still])
+    assert summary["share_met_already"] == 0.625 and summary["share_at_goal"] == 0.125
+    assert summary["share_asks_to_move"]["microwave"] == 0.25
 
 
 def test_kitchen_tasks_reads_the_data_states_k_steps_ahead_as_their_subgoals(tmp_path: Path) -> None:
@@ -662,11 +665,13 @@ def test_kitchen_tasks_reads_the_data_states_k_steps_ahead_as_their_subgoals(tmp
     records = []
     for start, length in ((0, 281), (281, 281), (562, 41)):  # their states, the last one's included
         ahead = start + np.minimum(np.arange(length) + 50, length - 1)  # near an episode's end: its last state
-        records.append(kitchen_tasks.subgoal_record(env.unwrapped, achieved[start : start + length], achieved[ahead]))
+        state, target = achieved[start : start + length], achieved[ahead]
+        records.append(kitchen_tasks.subgoal_record(env.unwrapped, state, target, env.unwrapped.goal))
     with_subgoals = kitchen_tasks.dataset_tasks(tmp_path / "data.npz", env, subgoal_steps=50)
     assert with_subgoals["episodes"] == 3
     expected = kitchen_tasks.summarise_subgoals(records)
-    assert with_subgoals["subgoals"]["share_met_already"] == pytest.approx(expected["share_met_already"])
+    for share in ("share_met_already", "share_at_goal"):
+        assert with_subgoals["subgoals"][share] == pytest.approx(expected[share])
     assert with_subgoals["subgoals"]["share_asks_to_move"] == pytest.approx(expected["share_asks_to_move"])
     assert with_subgoals["subgoals"]["share_asks_to_move"]["kettle"] > 0  # this seed's arm moves the kettle
     assert kitchen_tasks.dataset_tasks(tmp_path / "data.npz", env, subgoal_steps=None)["subgoals"] is None

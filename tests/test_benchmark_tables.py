@@ -441,15 +441,15 @@ def test_the_kitchen_tasks_table_has_a_row_per_model_and_one_for_its_data():
 
 def test_the_kitchen_subgoals_table_has_a_row_per_subgoal_model_and_one_for_its_data_targets():
     def shares(met: float) -> dict:
-        return {"share_met_already": met, "share_asks_to_move": {"microwave": 0.0, "kettle": 0.072}}
+        return {"share_met_already": met, "share_at_goal": 0.0, "share_asks_to_move": {"microwave": 0.0, "kettle": 0.072}}
 
     result = {"model_algo": "diffsubgoal", "seed": 1, "model_steps": 50_000, "subgoal_steps": 25,
               "subgoals": shares(0.973), "dataset": {"episodes": 358, "subgoals": shares(0.882)}}  # fmt: skip
     sac_her = {"model_algo": "sac_her", "seed": 0, "model_steps": 50_000, "subgoal_steps": None, "subgoals": None}
     header, _, model, data = report.table_kitchen_subgoals([sac_her, result]).splitlines()
     assert header.endswith("| steps whose subgoal moves the microwave | steps whose subgoal moves the kettle |")
-    assert model == "| DiffSubgoal | 1 | 25 | 50,000 | 0.973 | 0.000 | 0.072 |"
-    assert data == "| its prior data, the state k steps ahead | 1 | 25 | - | 0.882 | 0.000 | 0.072 |"
+    assert model == "| DiffSubgoal | 1 | 25 | 50,000 | 0.973 | 0.000 | 0.000 | 0.072 |"
+    assert data == "| its prior data, the state k steps ahead | 1 | 25 | - | 0.882 | 0.000 | 0.000 | 0.072 |"
     assert report.table_kitchen_subgoals([sac_her]).count("\n") == 1  # the header only
 
 
