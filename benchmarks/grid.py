@@ -235,15 +235,16 @@ GRIDS = {
         seeds=(0, 1, 2),
         cell_args="--steps 50000 --eval-freq 10000",
     ),
-    # DiffSubgoal in the kitchen with k = 100: at the shipped k = 25 the data's state k steps ahead moves no task's
-    # object in 88 % of the steps, and the trained high level's subgoals ask for no move in 97 % (kitchen_tasks.py);
-    # at k = 100 the data's ask for one in 39 %
-    "kitchen_50k_k100": Grid(
+    # DiffSubgoal in the kitchen with longer subgoal steps: at the shipped k = 25 the data's state k steps ahead moves
+    # no task's object in 88 % of the steps, and the trained high level's subgoals ask for no move in 99 %
+    # (kitchen_tasks.py); the pretrained k = 50 high level asks for the microwave or the kettle in 66 %, k = 100's
+    # copies the env's goal
+    "kitchen_50k_k": Grid(
         envs=("FrankaKitchenGoal-v1",),
         algos=("diffsubgoal",),
         seeds=(0, 1, 2),
         cell_args="--steps 50000 --eval-freq 10000",
-        variants=subgoal_step_variants(100),
+        variants=subgoal_step_variants(50, 100),
     ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),

@@ -794,20 +794,25 @@ def table_object_motion(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def kitchen_file_order(result: dict) -> tuple:
+    """``kitchen_tasks.py`` files by algorithm, seed, subgoal step k (DiffSubgoal's) and online steps."""
+    return label_order(result["model_algo"]), result["seed"], result.get("subgoal_steps") or 0, result.get("model_steps", 0)
+
+
 def table_kitchen_tasks(results: list[dict]) -> str:
     """
-    One row per ``benchmarks/kitchen_tasks.py`` file, and one for its prior data: per kitchen task, the share of the
-    episodes that did it at the end / at any step / moved its object.
+    One row per ``benchmarks/kitchen_tasks.py`` file, and one for its prior data (once per seed's data): per kitchen
+    task, the share of the episodes that did it at the end / at any step / moved its object.
     """
     tasks = list(results[0]["per_task"])
     lines = [
-        "| episodes of | seed | online steps | episodes | mean tasks done at the end | median arm joint travel (rad) | "
+        "| episodes of | seed | k | online steps | episodes | mean tasks done at the end | median arm joint travel (rad) | "
         + " | ".join(f"{task}: done at end / at any step / object moved" for task in tasks)
         + " | provenance |",
-        "|---|---|---|---|---|---|" + "---|" * len(tasks) + "---|",
+        "|---|---|---|---|---|---|---|" + "---|" * len(tasks) + "---|",
     ]
 
-    def row(name: str, seed: int, steps: str, episodes: int, counts: dict, provenance: str) -> str:
+    def row(name: str, seed: int, k: object, steps: str, episodes: int, counts: dict, provenance: str) -> str:
         shares = [counts["per_task"][task] for task in tasks]
         cells = " | ".join(
             f"{share['episodes_done_at_end']:.2f} / {share['episodes_done_at_any_step']:.2f} /"
@@ -815,17 +820,19 @@ def table_kitchen_tasks(results: list[dict]) -> str:
             for share in shares
         )
         return (
-            f"| {name} | {seed} | {steps} | {episodes} | {counts['mean_tasks_done_at_end']:.2f} |"
+            f"| {name} | {seed} | {k} | {steps} | {episodes} | {counts['mean_tasks_done_at_end']:.2f} |"
             f" {counts['median_largest_arm_joint_travel']:.2f} | {cells} | {provenance} |"
         )
 
-    for result in sorted(results, key=lambda result: (label_order(result["model_algo"]), result["seed"])):
+    data_shown = set()
+    for result in sorted(results, key=kitchen_file_order):
         algo, provenance = result["model_algo"], provenance_cell(result.get("provenance"))
-        steps = f"{result['model_steps']:,}"
-        lines.append(row(LABELS.get(algo, algo), result["seed"], steps, len(result["episodes"]), result, provenance))
-        if result.get("dataset"):
-            data = result["dataset"]
-            lines.append(row("its prior data", result["seed"], "-", data["episodes"], data, provenance))
+        steps, k = f"{result['model_steps']:,}", result.get("subgoal_steps") or "-"
+        lines.append(row(LABELS.get(algo, algo), result["seed"], k, steps, len(result["episodes"]), result, provenance))
+        data = result.get("dataset")
+        if data and (result["seed"], json.dumps(data["per_task"], sort_keys=True)) not in data_shown:
+            data_shown.add((result["seed"], json.dumps(data["per_task"], sort_keys=True)))
+            lines.append(row("its prior data", result["seed"], "-", "-", data["episodes"], data, provenance))
     return "\n".join(lines)
 
 
@@ -850,7 +857,7 @@ def table_kitchen_subgoals(results: list[dict]) -> str:
         at_goal = f"{shares['share_at_goal']:.3f}" if "share_at_goal" in shares else "-"
         return f"| {name} | {seed} | {k} | {steps} | {shares['share_met_already']:.3f} | {at_goal} | {moves} |"
 
-    for result in sorted(rows, key=lambda result: (label_order(result["model_algo"]), result["seed"])):
+    for result in sorted(rows, key=kitchen_file_order):
         algo, data, k = result["model_algo"], result.get("dataset") or {}, result.get("subgoal_steps", "-")
         lines.append(row(LABELS.get(algo, algo), result["seed"], k, f"{result['model_steps']:,}", result["subgoals"]))
         if data.get("subgoals"):
@@ -875,7 +882,7 @@ def table_kitchen_values(results: list[dict]) -> str:
             f"{entries[key]['mean']:+.2f} ({entries[key][count_name]:,})" if key in entries else "-" for key in keys
         )
 
-    for result in sorted(rows, key=lambda result: (label_order(result["model_algo"]), result["seed"])):
+    for result in sorted(rows, key=kitchen_file_order):
         values = result["dataset"]["values"]
         by_done = means(values["value_by_tasks_done"], [str(count) for count in range(5)], "states")
         by_change = means(values["advantage_by_change"], ["fall", "stay", "rise"], "pairs")

@@ -431,11 +431,14 @@ def test_the_kitchen_tasks_table_has_a_row_per_model_and_one_for_its_data():
                 "per_task": {"microwave": share, "kettle": share}}  # fmt: skip
 
     result = {"env": "FrankaKitchenGoal-v1", "model_algo": "diffsubgoal", "seed": 0, "model_steps": 50_000,
-              "episodes": [{}] * 50, **counts(0.0), "dataset": {"episodes": 357, **counts(0.25)}}  # fmt: skip
-    header, _, model, data = report.table_kitchen_tasks([result]).splitlines()
+              "subgoal_steps": 25, "episodes": [{}] * 50, **counts(0.0),
+              "dataset": {"episodes": 357, **counts(0.25)}}  # fmt: skip
+    pretrained = {**result, "model_steps": 0, "subgoal_steps": 50}  # another model of the same seed: its data once
+    header, _, model, data, other = report.table_kitchen_tasks([pretrained, result]).splitlines()
     assert "| microwave: done at end / at any step / object moved | kettle: done at end" in header
-    assert model.startswith("| DiffSubgoal | 0 | 50,000 | 50 | 0.00 | 1.25 | 0.00 / 0.50 / 0.75 | 0.00 / 0.50 / 0.75 |")
-    assert data.startswith("| its prior data | 0 | - | 357 | 0.25 | 1.25 | 0.25 / 0.50 / 0.75 |")
+    assert model.startswith("| DiffSubgoal | 0 | 25 | 50,000 | 50 | 0.00 | 1.25 | 0.00 / 0.50 / 0.75 | 0.00 / 0.50 / 0.75 |")
+    assert data.startswith("| its prior data | 0 | - | - | 357 | 0.25 | 1.25 | 0.25 / 0.50 / 0.75 |")
+    assert other.startswith("| DiffSubgoal | 0 | 50 | 0 | 50 | 0.00 |")
     assert report.table_kitchen_tasks([{**result, "dataset": None}]).count("\n") == 2
 
 
