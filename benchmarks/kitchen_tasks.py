@@ -191,6 +191,12 @@ def main() -> None:
         parser.error(f"--env must be {KITCHEN_GOAL_ID}, got {args.env}")
     env = evaluation_env(args)
     model = load_cell_model(args, env)
+    done, planned = getattr(model, "pretrain_progress", (0, 0))
+    if 0 < done < planned:  # its predict passes the env's goal on as the subgoal until the phase is complete
+        parser.error(
+            f"--model {args.model}: its offline phase stopped at {done} of {planned} updates, so it proposes no "
+            "subgoals yet; give a checkpoint saved after its pretraining"
+        )
     subgoal_steps = getattr(model, "subgoal_steps", None)  # DiffSubgoal's k
     data = dataset_tasks(args.dataset, env, subgoal_steps) if args.dataset else None
     if data is not None and subgoal_steps is not None:

@@ -730,6 +730,25 @@ def test_kitchen_tasks_runs_a_saved_model_and_counts_its_data(tmp_path: Path) ->
     assert wrong.returncode != 0 and "--env must be FrankaKitchenGoal-v1, got FetchReach-v4" in wrong.stderr
 
 
+def test_kitchen_tasks_refuses_a_diffsubgoal_model_saved_within_its_pretraining(tmp_path: Path) -> None:
+    """Until its offline phase is complete a DiffSubgoal model pursues the env's goal: its subgoals say nothing."""
+    from sb3_diffsubgoal import DiffSubgoal
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets import generate_dataset
+
+    env = make_goal_env("FrankaKitchenGoal-v1")
+    model = DiffSubgoal("MultiInputPolicy", env, offline_dataset=generate_dataset("FrankaKitchenGoal-v1", 300, seed=0),
+                        pretrain_steps=4, pretrain_batch_size=8, value_net_arch=[8], subgoal_net_arch=[8],
+                        policy_kwargs=dict(net_arch=[8]), buffer_size=1000, device="cpu")  # fmt: skip
+    model.pretrain(max_updates=2)
+    model.save(tmp_path / "model.zip")
+    command = [sys.executable, str(REPO / "benchmarks" / "kitchen_tasks.py"), "--model", str(tmp_path / "model.zip"),
+               "--env", "FrankaKitchenGoal-v1", "--episodes", "1", "--output", str(tmp_path / "tasks.json")]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=300)
+    assert done.returncode != 0 and "its offline phase stopped at 2 of 4 updates" in done.stderr
+    assert not (tmp_path / "tasks.json").exists()
+
+
 def test_object_motion_tells_a_moved_object_from_one_left_alone() -> None:
     """``object_motion``: an object shifted 5 cm along x and lifted 3 cm at the first step is moved and lifted."""
     import mujoco
