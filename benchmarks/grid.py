@@ -237,8 +237,7 @@ GRIDS = {
     ),
     # DiffSubgoal in the kitchen with longer subgoal steps: at the shipped k = 25 the data's state k steps ahead moves
     # no task's object in 88 % of the steps, and the trained high level's subgoals ask for no move in 99 %
-    # (kitchen_tasks.py); the pretrained k = 50 high level asks for the microwave or the kettle in 66 %, k = 100's
-    # copies the env's goal
+    # (kitchen_tasks.py); the pretrained k = 50 high level asks for the microwave or the kettle in 66 %
     "kitchen_50k_k": Grid(
         envs=("FrankaKitchenGoal-v1",),
         algos=("diffsubgoal",),
