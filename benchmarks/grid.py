@@ -267,6 +267,21 @@ GRIDS = {
             *SWITCH_ABLATIONS,
         ),
     ),
+    # The paper's data-quality and RND ablations on FetchReach at the shipped settings (FETCHREACH_TUNED), scaled to
+    # its 50-step episodes and 5 cm success radius as the maze's are to its own: fragments of 2k = 30 steps (the maze:
+    # 2k = 50), noise a fifth of the success radius (0.01; the maze: 0.1 of 0.45). No "unsuccess" variant: FetchReach's
+    # goals are drawn anew every episode, so there is no goal region for the data to avoid
+    "ablations_fetchreach_data": Grid(
+        envs=("FetchReach-v4",),
+        algos=("diffsubgoal",),
+        cell_args=algo_kwargs_argument(FETCHREACH_TUNED),
+        variants=(
+            ("mini", "--corrupt mini"),
+            ("incomplete", """--corrupt incomplete --corrupt-kwargs '{"fragment_length": 30}'"""),
+            ("noisy", """--corrupt noisy --corrupt-kwargs '{"noise_scale": 0.01}'"""),
+            ("rnd_0.1", "--rnd-coef 0.1"),
+        ),
+    ),
     # The same ablations on the shipped FetchReach settings (FETCHREACH_TUNED, hyperparams/diffsubgoal.yml): their k = 15
     # and "neither" cells are fetchreach_normalized's normalized_gamma095_lr1e-3 and neither_normalized_gamma095_lr1e-3
     "ablations_fetchreach_tuned": Grid(
