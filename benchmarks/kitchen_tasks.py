@@ -5,10 +5,12 @@ not say whether the arm touches anything. The model (a ``benchmarks/train.py`` c
 of that cell's evaluations (one reset with ``10_000 + seed``, then unseeded resets) deterministically; per episode and
 task: whether the task was done at the end and at any step, how far its object's joints moved from the reset, and
 how far the arm's joints travelled. For a DiffSubgoal model also what its subgoals asked: the share of steps whose
-pursued subgoal the current state already meets (the env's test: every task's elements within 0.3), and per task the
-share whose subgoal puts that task's object elsewhere than it is (farther than 0.3). With ``--dataset`` the same counts
-for the cell's prior data, episode by episode, say what the data show of each task, and (for a DiffSubgoal model) the
-same subgoal shares for the states k steps ahead in the data, the targets its high level was trained on.
+pursued subgoal the current state already meets (the env's test: every task's elements within 0.3), the share whose
+subgoal is the env's goal, and per task the share whose subgoal puts that task's object elsewhere than it is (farther
+than 0.3). With ``--dataset`` the same counts for the cell's prior data, episode by episode, say what the data show of
+each task, and for a DiffSubgoal model the same subgoal shares for the states k steps ahead in the data (the targets
+its high level was trained on) and what its V says of the data (by tasks done, and the high level's advantage). A
+DiffSubgoal checkpoint saved within its offline phase is refused: it pursues the env's goal until the phase ends.
 
     python benchmarks/kitchen_tasks.py --model <results>/checkpoints/FrankaKitchenGoal-v1_diffsubgoal_seed0/model.zip \
         --env FrankaKitchenGoal-v1 --seed 0 --dataset <results>/datasets/FrankaKitchenGoal-v1_100000_seed1000.npz \
@@ -77,10 +79,10 @@ def run_episode(model, env) -> dict:
     episode = record_episode(model, env)
     achieved = np.array([observation["achieved_goal"] for observation in episode["observations"]])
     arm = np.array([observation["observation"][ARM_JOINTS] for observation in episode["observations"]])
-    record = episode_record(env.unwrapped, achieved, arm, episode["observations"][0]["desired_goal"])
+    desired = episode["observations"][0]["desired_goal"]
+    record = episode_record(env.unwrapped, achieved, arm, desired)
     if episode["states"] and episode["states"][0] is not None:
         subgoals = np.array([state[0][0] for state in episode["states"]])
-        desired = episode["observations"][0]["desired_goal"]
         record["subgoals"] = subgoal_record(env.unwrapped, achieved[:-1], subgoals, desired)
     return record
 
