@@ -1069,6 +1069,19 @@ STUDIES = {
             ),
         ),
     ),
+    # The data-quality and RND ablations on FetchReach at the shipped settings (grid ablations_fetchreach_data, --results
+    # benchmarks/results/ablations_fetchreach_data), whose folder also holds copies of the reference cells, the
+    # shipped settings' k = 15 (fetchreach_normalized's normalized_gamma095_lr1e-3)
+    "ablations_fetchreach_data": Study(
+        ("ablations_fetchreach_data",),
+        "tag",
+        "diffsubgoal",
+        grid="ablations_fetchreach_data",
+        figures=(
+            ("data", ("_normalized_gamma095_lr1e-3", "_mini", "_incomplete", "_noisy")),
+            ("rnd", ("_normalized_gamma095_lr1e-3", "_rnd_0.1")),
+        ),
+    ),
     # The low level's input normalisation on FetchReach (grid fetchreach_normalized, --results
     # benchmarks/results/fetchreach_normalized) against the paper-envs DiffSubgoal cells (no tag: "default")
     "normalize_low_level": Study(
