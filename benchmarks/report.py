@@ -839,8 +839,9 @@ def table_kitchen_tasks(results: list[dict]) -> str:
 def table_kitchen_subgoals(results: list[dict]) -> str:
     """
     One row per ``benchmarks/kitchen_tasks.py`` file of a model that pursues subgoals, and one for the targets its
-    prior data give its high level (the state k steps ahead): the share of steps whose subgoal the state meets already,
-    and per task the share whose subgoal moves that task's object.
+    prior data give its high level (the state k steps ahead; once per seed and k): the share of steps whose subgoal
+    the state meets already, the share whose subgoal is the env's goal, and per task the share whose subgoal moves
+    that task's object.
     """
     rows = [result for result in results if result.get("subgoals")]
     tasks = list(rows[0]["subgoals"]["share_asks_to_move"]) if rows else []
@@ -857,18 +858,21 @@ def table_kitchen_subgoals(results: list[dict]) -> str:
         at_goal = f"{shares['share_at_goal']:.3f}" if "share_at_goal" in shares else "-"
         return f"| {name} | {seed} | {k} | {steps} | {shares['share_met_already']:.3f} | {at_goal} | {moves} |"
 
+    data_shown = set()
     for result in sorted(rows, key=kitchen_file_order):
         algo, data, k = result["model_algo"], result.get("dataset") or {}, result.get("subgoal_steps", "-")
         lines.append(row(LABELS.get(algo, algo), result["seed"], k, f"{result['model_steps']:,}", result["subgoals"]))
-        if data.get("subgoals"):
+        if data.get("subgoals") and (result["seed"], k) not in data_shown:  # once per seed's data and k
+            data_shown.add((result["seed"], k))
             lines.append(row("its prior data, the state k steps ahead", result["seed"], k, "-", data["subgoals"]))
     return "\n".join(lines)
 
 
 def table_kitchen_values(results: list[dict]) -> str:
     """
-    One row per ``benchmarks/kitchen_tasks.py`` file with V over its prior data: mean V(s, g) by tasks done, and the
-    high level's mean advantage V(s_{t+k}, g) - V(s_t, g) by how the tasks done change over the k steps.
+    One row per ``benchmarks/kitchen_tasks.py`` file with V over its prior data (files of one seed and k with the same
+    numbers once): mean V(s, g) by tasks done, and the high level's mean advantage V(s_{t+k}, g) - V(s_t, g) by how
+    the tasks done change over the k steps.
     """
     rows = [result for result in results if (result.get("dataset") or {}).get("values")]
     lines = [
@@ -882,8 +886,13 @@ def table_kitchen_values(results: list[dict]) -> str:
             f"{entries[key]['mean']:+.2f} ({entries[key][count_name]:,})" if key in entries else "-" for key in keys
         )
 
+    shown = set()
     for result in sorted(rows, key=kitchen_file_order):
         values = result["dataset"]["values"]
+        same = (result["seed"], result["subgoal_steps"], json.dumps(values, sort_keys=True))
+        if same in shown:  # another model of the seed and k with the same V (V is not trained online by default)
+            continue
+        shown.add(same)
         by_done = means(values["value_by_tasks_done"], [str(count) for count in range(5)], "states")
         by_change = means(values["advantage_by_change"], ["fall", "stay", "rise"], "pairs")
         label = LABELS.get(result["model_algo"], result["model_algo"])

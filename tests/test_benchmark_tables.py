@@ -449,7 +449,9 @@ def test_the_kitchen_subgoals_table_has_a_row_per_subgoal_model_and_one_for_its_
     result = {"model_algo": "diffsubgoal", "seed": 1, "model_steps": 50_000, "subgoal_steps": 25,
               "subgoals": shares(0.973), "dataset": {"episodes": 358, "subgoals": shares(0.882)}}  # fmt: skip
     sac_her = {"model_algo": "sac_her", "seed": 0, "model_steps": 50_000, "subgoal_steps": None, "subgoals": None}
-    header, _, model, data = report.table_kitchen_subgoals([sac_her, result]).splitlines()
+    later = {**result, "model_steps": 60_000}  # its data's row is not repeated
+    header, _, model, data, later_row = report.table_kitchen_subgoals([sac_her, later, result]).splitlines()
+    assert later_row.startswith("| DiffSubgoal | 1 | 25 | 60,000 |")
     assert header.endswith("| steps whose subgoal moves the microwave | steps whose subgoal moves the kettle |")
     assert model == "| DiffSubgoal | 1 | 25 | 50,000 | 0.973 | 0.000 | 0.000 | 0.072 |"
     assert data == "| its prior data, the state k steps ahead | 1 | 25 | - | 0.882 | 0.000 | 0.000 | 0.072 |"
@@ -461,7 +463,9 @@ def test_the_kitchen_values_table_has_a_row_per_file_with_v_over_its_data():
     by_change = {"stay": {"pairs": 88270, "mean": 0.55}, "rise": {"pairs": 9748, "mean": 1.484}}
     values = {"value_by_tasks_done": by_done, "advantage_by_change": by_change}
     result = {"model_algo": "diffsubgoal", "seed": 0, "subgoal_steps": 25, "dataset": {"values": values}}
-    header, _, row = report.table_kitchen_values([result, {"model_algo": "sac_her", "seed": 0, "dataset": {}}]).splitlines()
+    later = {**result, "model_steps": 50_000}  # the same V after online steps: shown once
+    sac_her = {"model_algo": "sac_her", "seed": 0, "dataset": {}}
+    header, _, row = report.table_kitchen_values([result, later, sac_her]).splitlines()
     assert "at 0 / 1 / 2 / 3 / 4 tasks done" in header and "fall / stay / rise (pairs)" in header
     assert (
         row == "| DiffSubgoal | 0 | 25 | -53.37 (51,027) / -50.41 (44,172) / - / - / - | - / +0.55 (88,270) / +1.48 (9,748) |"
