@@ -1,11 +1,16 @@
-"""Success reporting: the rollout success rate in the logs, and EvalCallback's success rates (goal env or plain gym env)."""
+"""
+Success reporting: the rollout success rate in the logs, EvalCallback's success rates (goal env or plain gym env), and
+the share of steps whose pursued subgoal was met already.
+"""
 
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-from helpers import ENV_ID, EPISODE_STEPS, column, make_env, read_csv
+import pytest
+from helpers import ENV_ID, EPISODE_STEPS, column, make_env, make_model, read_csv
 from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
 
@@ -15,6 +20,21 @@ def test_success_rate_recorded(trained):
     assert all(isinstance(success, bool | np.bool_) for success in model.ep_success_buffer)
     success_rates = column(read_csv(log_dir / "progress.csv"), "rollout/success_rate")
     assert success_rates and all(0.0 <= rate <= 1.0 for rate in success_rates)
+
+
+def test_subgoal_met_already_is_logged_with_the_rollout_keys(trained):
+    _, _, log_dir, _ = trained
+    shares = column(read_csv(log_dir / "progress.csv"), "rollout/subgoal_met_already")
+    assert len(shares) >= 3 and all(0.0 <= share <= 1.0 for share in shares)  # one per logged episode
+
+
+@pytest.mark.parametrize(("goal_threshold", "expected"), [(1e9, 1.0), (1e-9, 0.0)])
+def test_subgoal_met_already_counts_the_steps_whose_subgoal_the_state_meets(dataset, tmp_path, goal_threshold, expected):
+    """With a threshold nothing is farther than, every step's subgoal is met already; with 1e-9, none is."""
+    model = make_model(make_env(), offline_dataset=dataset, goal_threshold=goal_threshold)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(120, log_interval=1)
+    assert column(read_csv(tmp_path / "progress.csv"), "rollout/subgoal_met_already") == [expected] * 2  # 2 episodes
 
 
 def test_eval_callback_reports_success(trained, tmp_path):

@@ -318,6 +318,9 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         self._n_subgoal_updates = 0
         # Transient rollout state (not saved)
         self._rollout_state: SubgoalState | None = None
+        # env steps since the last log, and those whose pursued subgoal the state already met (rollout/subgoal_met_already)
+        self._subgoal_steps_logged = 0
+        self._subgoal_met_steps = 0
 
         if _init_setup_model:
             self._check_arguments()
@@ -690,6 +693,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
         # The buffer stores what the low-level policy saw: the env observation with the subgoal as desired goal.
         assert self._rollout_state is not None and isinstance(self._last_obs, dict)
         subgoals = self._rollout_state[0]
+        self._count_subgoals_met_already(replay_buffer, self._last_obs["achieved_goal"], subgoals)
         self._last_obs = with_subgoals(self._last_obs, subgoals)
         infos = with_subgoals_in_terminal_observations(infos, subgoals)
         super()._store_transition(replay_buffer, buffer_action, with_subgoals(new_obs, subgoals), reward, dones, infos)
@@ -701,6 +705,25 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
             to_tensor = self.policy.obs_to_tensor
             reward_i = self._intrinsic_reward(to_tensor(observations)[0], to_tensor(next_observations)[0])  # type: ignore[arg-type]
             replay_buffer.store_intrinsic_rewards(reward_i.cpu().numpy())
+
+    def _count_subgoals_met_already(
+        self, replay_buffer: ReplayBuffer, achieved_goals: np.ndarray, subgoals: np.ndarray
+    ) -> None:
+        """
+        Count the steps whose pursued subgoal the state they start from already meets (the buffer's goal-reached test):
+        a subgoal that asks for nothing teaches the low level nothing, e.g. when k is short for the pace of the data.
+        """
+        assert isinstance(replay_buffer, DiffSubgoalHerReplayBuffer)
+        n_envs = len(subgoals)
+        met = replay_buffer.goal_reached(achieved_goals.reshape(n_envs, -1), subgoals.reshape(n_envs, -1))
+        self._subgoal_met_steps += int(np.sum(met))
+        self._subgoal_steps_logged += n_envs
+
+    def dump_logs(self) -> None:
+        if self._subgoal_steps_logged > 0:
+            self.logger.record("rollout/subgoal_met_already", self._subgoal_met_steps / self._subgoal_steps_logged)
+            self._subgoal_met_steps = self._subgoal_steps_logged = 0
+        super().dump_logs()
 
     # ------------------------------------------------------------------ online phase
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
@@ -771,6 +794,7 @@ class DiffSubgoal(AtomicSaves, ReplayBufferOnLearn, GuidedSAC):
 
     def _excluded_save_params(self) -> list[str]:
         excluded = [*super()._excluded_save_params(), "guidance_critic", "_subgoal_trainer", "_rollout_state"]
+        excluded += ["_subgoal_steps_logged", "_subgoal_met_steps"]
         if not isinstance(self.offline_dataset, str | None):
             excluded.append("offline_dataset")  # an in-memory dataset is not copied into the model zip
         return excluded
