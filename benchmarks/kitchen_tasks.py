@@ -138,14 +138,14 @@ def dataset_tasks(path: str, env, subgoal_steps: int | None) -> dict:
     dataset = load_dataset(path, env=env)
     starts = np.cumsum(dataset.episode_lengths)[:-1]
     ahead = None if subgoal_steps is None else dataset.achieved_goal[indices_ahead(dataset.episode_lengths, subgoal_steps)]
+    targets = np.split(ahead, starts) if ahead is not None else [None] * len(dataset.episode_lengths)
     episodes = []
-    for index, (achieved, observations) in enumerate(
-        zip(np.split(dataset.achieved_goal, starts), np.split(dataset.observation, starts), strict=True)
+    for achieved, observations, episode_targets in zip(
+        np.split(dataset.achieved_goal, starts), np.split(dataset.observation, starts), targets, strict=True
     ):
         record = episode_record(env.unwrapped, achieved, observations[:, ARM_JOINTS], env.unwrapped.goal)
-        if ahead is not None:
-            targets = np.split(ahead, starts)[index]
-            record["subgoals"] = subgoal_record(env.unwrapped, achieved, targets, env.unwrapped.goal)
+        if episode_targets is not None:
+            record["subgoals"] = subgoal_record(env.unwrapped, achieved, episode_targets, env.unwrapped.goal)
         episodes.append(record)
     return {"episodes": len(episodes), **summarise(episodes)}
 

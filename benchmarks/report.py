@@ -830,8 +830,9 @@ def table_kitchen_tasks(results: list[dict]) -> str:
         steps, k = f"{result['model_steps']:,}", result.get("subgoal_steps") or "-"
         lines.append(row(LABELS.get(algo, algo), result["seed"], k, steps, len(result["episodes"]), result, provenance))
         data = result.get("dataset")
-        if data and (result["seed"], json.dumps(data["per_task"], sort_keys=True)) not in data_shown:
-            data_shown.add((result["seed"], json.dumps(data["per_task"], sort_keys=True)))
+        same_data = data and (result["seed"], json.dumps(data["per_task"], sort_keys=True))
+        if data and same_data not in data_shown:
+            data_shown.add(same_data)
             lines.append(row("its prior data", result["seed"], "-", "-", data["episodes"], data, provenance))
     return "\n".join(lines)
 
