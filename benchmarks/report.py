@@ -166,7 +166,7 @@ def plot_env(env: str, algos: dict[str, list[dict]], path: str, sort: bool = Tru
         top = 1.0
     else:
         described, top = CURVE_METRICS[key]
-        figure, axis = _success_figure(f"{described}, 50 eval episodes", top)
+        figure, axis = _success_figure(f"{described}\n(50 eval episodes)", top)  # two lines: one is taller than the axis
     curves = sorted(algos.items(), key=lambda item: label_order(item[0])) if sort else algos.items()
     fixed = {COLORS[label_order(algo)[0] % len(COLORS)] for algo in algos if algo in LABELS}
     spare = iter([color for color in COLORS if color not in fixed])  # for the curves of other labels
