@@ -536,6 +536,19 @@ def provenance_cell(block: dict | None) -> str:
     return f"{commit}, {block.get('recorded')}"
 
 
+def run_provenance_cell(run: dict) -> str:
+    """A training result's provenance cell; for a resumed run, also the commits of the processes before each resume."""
+    cell = provenance_cell(run.get("provenance"))
+    resumed_at = run.get("resumed_at") or []
+    if not resumed_at:
+        return cell
+    earlier = run.get("earlier_provenance") or [None] * len(resumed_at)
+    starts = [0, *resumed_at[:-1]]
+    parts = [f"{_steps(start)}-{_steps(end)}: {short_commit(block) if block else 'not recorded'}"
+             for start, end, block in zip(starts, resumed_at, earlier, strict=True)]  # fmt: skip
+    return f"{cell}; from {_steps(resumed_at[-1])} (before that, {', '.join(parts)})"
+
+
 def table_runs(grouped: dict[str, dict[str, list[dict]]]) -> str:
     lines = [
         "| result file | env | algorithm | seed | online steps (eval every) | success at each eval | provenance |",
@@ -548,7 +561,7 @@ def table_runs(grouped: dict[str, dict[str, list[dict]]]) -> str:
                 budget = f"{_steps(run['args']['steps'])} ({_steps(run['args']['eval_freq'])})"
                 lines.append(
                     f"| `{run['_file']}` | {env} | {LABELS.get(algo, algo)} | {run['seed']} | {budget} | {curve} |"
-                    f" {provenance_cell(run.get('provenance'))} |"
+                    f" {run_provenance_cell(run)} |"
                 )
     return "\n".join(lines)
 

@@ -18,9 +18,10 @@ benchmark.md's tables from the JSON files. Every evaluation uses the same episod
 
 With ``--checkpoint-dir`` a run saves its model, replay buffer (and RND state) and curve after every evaluation, and
 ``--resume`` continues a stopped run from its newest complete checkpoint, into the same result file, which lists the
-steps it was resumed at. DiffSubgoal's offline phase is checkpointed too, every ``--pretrain-checkpoint-freq``
-updates, so a run stopped during a long pretraining (100k updates on PointMaze Ultra: over an hour here) resumes
-within it (not with ``--pretrained-dir``, whose offline phase runs in one go). A resumed run is not the same random
+steps it was resumed at and the provenance of the processes before each resume (``earlier_provenance``).
+DiffSubgoal's offline phase is checkpointed too, every ``--pretrain-checkpoint-freq`` updates, so a run stopped
+during a long pretraining (100k updates on PointMaze Ultra: over an hour here) resumes within it (not with
+``--pretrained-dir``, whose offline phase runs in one go). A resumed run is not the same random
 sequence as an uninterrupted one (SB3's ``load`` reseeds, and the unfinished episode is dropped). A larger ``--steps``
 extends a finished run; a checkpoint made with other settings (the data generator's version among them) is refused,
 and a lock file keeps a second process off a cell that is running. With ``--pretrained-dir`` DiffSubgoal's offline
@@ -35,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import dataclasses
 import fcntl
 import json
 import os
@@ -346,15 +348,36 @@ def pretrained_model(args: argparse.Namespace, env) -> DiffSubgoal:
     return model
 
 
+@dataclasses.dataclass
+class RunHistory:
+    """
+    Which processes a run's result comes from: the steps each resume began at, and the provenance of every process
+    before this one (``earlier_provenance[i]`` ran up to ``resumed_at[i]``; None where its checkpoint predates this record).
+    """
+
+    provenance: dict
+    resumed_at: list[int] = dataclasses.field(default_factory=list)
+    earlier_provenance: list[dict | None] = dataclasses.field(default_factory=list)
+
+    def resumed(self, timings: dict, steps: int) -> RunHistory:
+        """The history of a process that resumes at ``steps`` the checkpoint whose timings are ``timings``."""
+        before = timings.get("resumed_at", [])
+        earlier = timings.get("earlier_provenance", [None] * len(before))
+        return RunHistory(self.provenance, [*before, steps], [*earlier, timings.get("provenance")])
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
 def run_timings(
-    args: argparse.Namespace, pretrain_seconds: float, train_seconds: float, dataset_seconds: float | None, resumed_at: list
+    args: argparse.Namespace, pretrain_seconds: float, train_seconds: float, dataset_seconds: float | None, history: RunHistory
 ) -> dict:
-    """What a checkpoint keeps beside the curve: the run's timings, the steps it was resumed at, and its settings."""
+    """What a checkpoint keeps beside the curve: the run's timings, its history (resumes, provenance) and its settings."""
     return {
         "pretrain_seconds": pretrain_seconds,
         "train_seconds": train_seconds,
         "dataset_seconds": dataset_seconds,
-        "resumed_at": resumed_at,
+        **history.as_dict(),
         "settings": settings(args),
     }
 
@@ -363,7 +386,7 @@ def offline_phase(
     model,
     checkpoint: Checkpoint | None,
     args: argparse.Namespace,
-    resumed_at: list[int],
+    history: RunHistory,
     seconds: float,
     dataset_seconds: float | None,
 ) -> float:
@@ -381,7 +404,7 @@ def offline_phase(
             start = time.perf_counter()
             model.pretrain(max_updates=args.pretrain_checkpoint_freq)
             seconds += time.perf_counter() - start  # the checkpoints are not counted, as in the online phase
-            checkpoint.save(model, [], run_timings(args, seconds, seconds, dataset_seconds, resumed_at))
+            checkpoint.save(model, [], run_timings(args, seconds, seconds, dataset_seconds, history))
     start = time.perf_counter()
     model.learn(0)  # DiffSubgoal: the offline phase (what is left of it) happens here; SAC: nothing
     return seconds + time.perf_counter() - start
@@ -567,15 +590,15 @@ def main() -> None:
         model, curve, timings = restored
         pretrain_seconds, train_seconds = timings["pretrain_seconds"], timings["train_seconds"]
         dataset_seconds = timings.get("dataset_seconds")  # None: a checkpoint of a run that counted it in pretraining
-        resumed_at = [*timings.get("resumed_at", []), model.num_timesteps]
+        history = RunHistory(run_provenance).resumed(timings, model.num_timesteps)
         print(f"resumed {run_name} at {model.num_timesteps} steps", flush=True)
         if not curve:  # stopped within the offline phase
             done, planned = model.pretrain_progress
             print(f"offline phase at {done} of {planned} updates", flush=True)
-            pretrain_seconds = offline_phase(model, checkpoint, args, resumed_at, pretrain_seconds, dataset_seconds)
+            pretrain_seconds = offline_phase(model, checkpoint, args, history, pretrain_seconds, dataset_seconds)
             train_seconds = pretrain_seconds
     else:
-        curve, resumed_at = [], []
+        curve, history = [], RunHistory(run_provenance)
         reuses_pretrained = args.algo == "diffsubgoal" and bool(args.pretrained_dir) and pretrained_path(args).exists()
         dataset_seconds = 0.0 if reuses_pretrained else prepare_dataset(args)
         start = time.perf_counter()
@@ -584,7 +607,7 @@ def main() -> None:
             pretrain_seconds = time.perf_counter() - start
         else:
             model = build_model(args, train_env)
-            pretrain_seconds = offline_phase(model, checkpoint, args, resumed_at, time.perf_counter() - start, dataset_seconds)
+            pretrain_seconds = offline_phase(model, checkpoint, args, history, time.perf_counter() - start, dataset_seconds)
         train_seconds = pretrain_seconds
     done_steps = curve[-1]["steps"] if curve else 0
     while done_steps < args.steps:
@@ -599,7 +622,7 @@ def main() -> None:
         curve.append({"steps": done_steps, **evaluation, "train_seconds": train_seconds})
         print(json.dumps({"algo": args.algo, "env": args.env, "seed": args.seed, **curve[-1]}), flush=True)
         if checkpoint is not None:
-            checkpoint.save(model, curve, run_timings(args, pretrain_seconds, train_seconds, dataset_seconds, resumed_at), rnd)
+            checkpoint.save(model, curve, run_timings(args, pretrain_seconds, train_seconds, dataset_seconds, history), rnd)
 
     result = {
         "algo": args.algo,
@@ -612,9 +635,8 @@ def main() -> None:
         "pretrain_seconds": pretrain_seconds,
         "dataset_seconds": dataset_seconds,
         "seconds_per_step_online": (train_seconds - pretrain_seconds) / args.steps,
-        "resumed_at": resumed_at,
         "settings": settings(args),
-        "provenance": run_provenance,
+        **history.as_dict(),  # provenance: this process's; resumed_at, earlier_provenance: the processes before it
     }
     write_json(os.path.join(args.out_dir, f"{run_name}.json"), result)
 

@@ -85,6 +85,10 @@ def test_train_resumes_after_sigkill(tmp_path: Path) -> None:
     result = json.loads((tmp_path / "PointMaze_UMaze-v3_sac_her_rnd_seed0.json").read_text())
     assert [point["steps"] for point in result["curve"]] == [400, 800, 1200]
     assert result["resumed_at"] == [killed_at]
+    # the killed process's provenance is kept beside the resuming one's (the same code here: one checkout)
+    (killed_provenance,) = result["earlier_provenance"]
+    assert killed_provenance["command"] == result["provenance"]["command"]
+    assert killed_provenance["date_utc"] < result["provenance"]["date_utc"]
     assert result["rnd_coef"] == 0.1
     # The RND normaliser counted every step of the run, before and after the kill: its state was restored.
     rnd_state = th.load(checkpoint / "rnd.pt")["module"]
@@ -100,6 +104,7 @@ def test_train_resumes_after_sigkill(tmp_path: Path) -> None:
     result = json.loads((tmp_path / "PointMaze_UMaze-v3_sac_her_rnd_seed0.json").read_text())
     assert [point["steps"] for point in result["curve"]] == [400, 800, 1200, 1600]
     assert result["resumed_at"] == [killed_at, 1200]
+    assert len(result["earlier_provenance"]) == 2 and result["earlier_provenance"][0] == killed_provenance
     assert result["dataset_seconds"] == 0.0  # SAC learns from no dataset
 
 
