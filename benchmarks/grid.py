@@ -245,6 +245,17 @@ GRIDS = {
         cell_args="--steps 50000 --eval-freq 10000",
         variants=subgoal_step_variants(50, 100),
     ),
+    # k = 50 with a finer goal-reached test: the env's (every task within 0.3) calls the data's state 50 steps ahead
+    # reached in 75 % of the steps, so the subgoals ask for little and V (trained with the same test) is flat around
+    # them; an L2 radius of 0.1 over the whole goal vector calls 49 % reached (the data of kitchen_50k, seed 1000).
+    # Success and the evaluations are the env's, unchanged
+    "kitchen_50k_goal_threshold": Grid(
+        envs=("FrankaKitchenGoal-v1",),
+        algos=("diffsubgoal",),
+        seeds=(0, 1, 2),
+        cell_args="--steps 50000 --eval-freq 10000",
+        variants=(("k50_threshold0.1", "--subgoal-steps 50 " + algo_kwargs_argument({"goal_threshold": 0.1})),),
+    ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
     # The paper's "RND" baseline (online SAC with the bonus, no HER) on the reach tasks, likewise
