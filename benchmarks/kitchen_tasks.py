@@ -26,7 +26,7 @@ from model_episodes import add_model_arguments, load_cell_model, replay_and_writ
 from train import evaluation_env
 
 from sb3_diffsubgoal.common.evaluation import record_episode
-from sb3_diffsubgoal.datasets import load_dataset
+from sb3_diffsubgoal.datasets import ObservationDataset, load_dataset
 from sb3_diffsubgoal.envs.kitchen import KITCHEN_GOAL_ID, TASK_THRESHOLD, goal_slices
 
 MOVED = 0.05  # a task object whose joints moved by more than this (L2, radians or metres) from the reset was touched
@@ -55,12 +55,16 @@ def episode_record(kitchen, achieved: np.ndarray, arm: np.ndarray, desired: np.n
     }
 
 
-def subgoal_record(kitchen, achieved: np.ndarray, subgoals: np.ndarray, desired: np.ndarray) -> dict:
+def subgoal_record(
+    kitchen, achieved: np.ndarray, subgoals: np.ndarray, desired: np.ndarray, goal_threshold: float | None = None
+) -> dict:
     """
     What the subgoals (T, G) pursued from the achieved goals (T, G) asked: the share of steps whose subgoal the state
     already meets (the env's test, every task), the share whose subgoal is the desired goal (G,) itself (the same test),
     and per task the share whose subgoal moves that task's object (its elements farther than the task threshold from
-    where they are).
+    where they are). With the model's own goal-reached radius (DiffSubgoal's ``goal_threshold``, an L2 distance over
+    the whole goal), also the share met already by that test (``share_met_by_goal_threshold``), the one its low level
+    is rewarded by.
     """
     met = kitchen.tasks_done(achieved, subgoals).all(-1)
     at_goal = kitchen.tasks_done(subgoals, desired[None]).all(-1)
@@ -68,7 +72,10 @@ def subgoal_record(kitchen, achieved: np.ndarray, subgoals: np.ndarray, desired:
         task: float(np.mean(np.linalg.norm(subgoals[:, part] - achieved[:, part], axis=-1) >= TASK_THRESHOLD))
         for task, part in zip(kitchen.tasks, goal_slices(kitchen.tasks), strict=True)
     }
-    return {"share_met_already": float(met.mean()), "share_at_goal": float(at_goal.mean()), "share_asks_to_move": asks}
+    record = {"share_met_already": float(met.mean()), "share_at_goal": float(at_goal.mean()), "share_asks_to_move": asks}
+    if goal_threshold is not None:
+        record["share_met_by_goal_threshold"] = float(np.mean(np.linalg.norm(subgoals - achieved, axis=-1) <= goal_threshold))
+    return record
 
 
 def run_episode(model, env) -> dict:
@@ -83,14 +90,17 @@ def run_episode(model, env) -> dict:
     record = episode_record(env.unwrapped, achieved, arm, desired)
     if episode["states"] and episode["states"][0] is not None:
         subgoals = np.array([state[0][0] for state in episode["states"]])
-        record["subgoals"] = subgoal_record(env.unwrapped, achieved[:-1], subgoals, desired)
+        record["subgoals"] = subgoal_record(
+            env.unwrapped, achieved[:-1], subgoals, desired, getattr(model, "goal_threshold", None)
+        )
     return record
 
 
 def summarise_subgoals(records: list[dict]) -> dict:
     """The mean over episodes of :func:`subgoal_record`'s shares."""
+    shares = [share for share in ("share_met_already", "share_at_goal", "share_met_by_goal_threshold") if share in records[0]]
     return {
-        **{share: float(np.mean([record[share] for record in records])) for share in ("share_met_already", "share_at_goal")},
+        **{share: float(np.mean([record[share] for record in records])) for share in shares},
         "share_asks_to_move": {
             task: float(np.mean([record["share_asks_to_move"][task] for record in records]))
             for task in records[0]["share_asks_to_move"]
@@ -129,13 +139,12 @@ def indices_ahead(episode_lengths: np.ndarray, steps: int) -> np.ndarray:
     return np.minimum(np.arange(int(np.sum(episode_lengths))) + steps, ends)
 
 
-def dataset_tasks(path: str, env, subgoal_steps: int | None) -> dict:
+def dataset_tasks(dataset: ObservationDataset, env, subgoal_steps: int | None, goal_threshold: float | None) -> dict:
     """
     :func:`summarise` over the prior data's episodes (their achieved goals, the env's fixed task targets); with
     ``subgoal_steps`` k, each state's subgoal is the episode's state k steps ahead (the last state near the end), as
-    the high level's targets are drawn.
+    the high level's targets are drawn, tested also with ``goal_threshold`` (see :func:`subgoal_record`).
     """
-    dataset = load_dataset(path, env=env)
     starts = np.cumsum(dataset.episode_lengths)[:-1]
     ahead = None if subgoal_steps is None else dataset.achieved_goal[indices_ahead(dataset.episode_lengths, subgoal_steps)]
     targets = np.split(ahead, starts) if ahead is not None else [None] * len(dataset.episode_lengths)
@@ -145,18 +154,17 @@ def dataset_tasks(path: str, env, subgoal_steps: int | None) -> dict:
     ):
         record = episode_record(env.unwrapped, achieved, observations[:, ARM_JOINTS], env.unwrapped.goal)
         if episode_targets is not None:
-            record["subgoals"] = subgoal_record(env.unwrapped, achieved, episode_targets, env.unwrapped.goal)
+            record["subgoals"] = subgoal_record(env.unwrapped, achieved, episode_targets, env.unwrapped.goal, goal_threshold)
         episodes.append(record)
     return {"episodes": len(episodes), **summarise(episodes)}
 
 
-def data_values(model, path: str, env, chunk: int = 20_000) -> dict:
+def data_values(model, dataset: ObservationDataset, env, chunk: int = 20_000) -> dict:
     """
     What a DiffSubgoal model's V says of its prior data, towards the env's goal g: the mean V(s, g) over the states
     with each number of tasks done, and the mean advantage V(s_{t+k}, g) - V(s_t, g) of the high level's weighting
     (section 3) over the pairs whose tasks done fall, stay or rise from s_t to the state k steps ahead.
     """
-    dataset = load_dataset(path, env=env)
     kitchen = env.unwrapped
     goals = np.repeat(kitchen.goal[None], len(dataset.observation), axis=0)
     observations = {"observation": dataset.observation, "achieved_goal": dataset.achieved_goal, "desired_goal": goals}
@@ -200,10 +208,15 @@ def main() -> None:
             "subgoals yet; give a checkpoint saved after its pretraining"
         )
     subgoal_steps = getattr(model, "subgoal_steps", None)  # DiffSubgoal's k
-    data = dataset_tasks(args.dataset, env, subgoal_steps) if args.dataset else None
+    goal_threshold = getattr(model, "goal_threshold", None)  # and its goal-reached radius (None: the env's test)
+    dataset = load_dataset(args.dataset, env=env) if args.dataset else None
+    data = dataset_tasks(dataset, env, subgoal_steps, goal_threshold) if dataset is not None else None
     if data is not None and subgoal_steps is not None:
-        data["values"] = data_values(model, args.dataset, env)
-    replay_and_write(args, model, env, run_episode, summarise, model_algo=args.algo, subgoal_steps=subgoal_steps, dataset=data)
+        data["values"] = data_values(model, dataset, env)
+    replay_and_write(
+        args, model, env, run_episode, summarise,
+        model_algo=args.algo, subgoal_steps=subgoal_steps, goal_threshold=goal_threshold, dataset=data,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -853,32 +853,37 @@ def table_kitchen_tasks(results: list[dict]) -> str:
 def table_kitchen_subgoals(results: list[dict]) -> str:
     """
     One row per ``benchmarks/kitchen_tasks.py`` file of a model that pursues subgoals, and one for the targets its
-    prior data give its high level (the state k steps ahead; once per seed and k): the share of steps whose subgoal
-    the state meets already, the share whose subgoal is the env's goal, and per task the share whose subgoal moves
-    that task's object.
+    prior data give its high level (the state k steps ahead; once per seed, k and goal-reached test): the share of
+    steps whose subgoal the state meets already (the env's test, and the model's own L2 radius where it has one), the
+    share whose subgoal is the env's goal, and per task the share whose subgoal moves that task's object.
     """
     rows = [result for result in results if result.get("subgoals")]
     tasks = list(rows[0]["subgoals"]["share_asks_to_move"]) if rows else []
     lines = [
-        "| subgoals of | seed | k | online steps | steps whose subgoal is met already |"
-        " steps whose subgoal is the env's goal | "
+        "| subgoals of | seed | k | goal-reached test | online steps | steps whose subgoal is met already |"
+        " met already by the model's test | steps whose subgoal is the env's goal | "
         + " | ".join(f"steps whose subgoal moves the {task}" for task in tasks)
         + " |",
-        "|---|---|---|---|---|---|" + "---|" * len(tasks),
+        "|---|---|---|---|---|---|---|---|" + "---|" * len(tasks),
     ]
 
-    def row(name: str, seed: int, k: object, steps: str, shares: dict) -> str:
+    def row(name: str, seed: int, k: object, test: str, steps: str, shares: dict) -> str:
         moves = " | ".join(f"{shares['share_asks_to_move'][task]:.3f}" for task in tasks)
         at_goal = f"{shares['share_at_goal']:.3f}" if "share_at_goal" in shares else "-"
-        return f"| {name} | {seed} | {k} | {steps} | {shares['share_met_already']:.3f} | {at_goal} | {moves} |"
+        by_model = f"{shares['share_met_by_goal_threshold']:.3f}" if "share_met_by_goal_threshold" in shares else "-"
+        met = shares["share_met_already"]
+        return f"| {name} | {seed} | {k} | {test} | {steps} | {met:.3f} | {by_model} | {at_goal} | {moves} |"
 
     data_shown = set()
     for result in sorted(rows, key=kitchen_file_order):
         algo, data, k = result["model_algo"], result.get("dataset") or {}, result.get("subgoal_steps", "-")
-        lines.append(row(LABELS.get(algo, algo), result["seed"], k, f"{result['model_steps']:,}", result["subgoals"]))
-        if data.get("subgoals") and (result["seed"], k) not in data_shown:  # once per seed's data and k
-            data_shown.add((result["seed"], k))
-            lines.append(row("its prior data, the state k steps ahead", result["seed"], k, "-", data["subgoals"]))
+        threshold = result.get("goal_threshold")
+        test = "env's" if threshold is None else f"L2 <= {threshold}"
+        steps = f"{result['model_steps']:,}"
+        lines.append(row(LABELS.get(algo, algo), result["seed"], k, test, steps, result["subgoals"]))
+        if data.get("subgoals") and (result["seed"], k, threshold) not in data_shown:  # once per seed's data, k, test
+            data_shown.add((result["seed"], k, threshold))
+            lines.append(row("its prior data, the state k steps ahead", result["seed"], k, test, "-", data["subgoals"]))
     return "\n".join(lines)
 
 

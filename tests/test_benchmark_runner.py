@@ -656,7 +656,11 @@ def test_kitchen_tasks_tells_a_subgoal_that_moves_an_object_from_one_met_already
     still = kitchen_tasks.subgoal_record(kitchen, achieved, achieved, kitchen.goal)
     summary = kitchen_tasks.summarise_subgoals([record, still])
     assert summary["share_met_already"] == 0.625 and summary["share_at_goal"] == 0.125
-    assert summary["share_asks_to_move"]["microwave"] == 0.25
+    assert summary["share_asks_to_move"]["microwave"] == 0.25 and "share_met_by_goal_threshold" not in summary
+    # a model's own L2 radius over the whole goal: 0.25 calls the kettle 0.2 away met, not the one 0.3 away
+    by_radius = kitchen_tasks.subgoal_record(kitchen, achieved, subgoals, kitchen.goal, goal_threshold=0.25)
+    assert by_radius["share_met_by_goal_threshold"] == 0.25 and by_radius["share_met_already"] == 0.25
+    assert kitchen_tasks.subgoal_record(kitchen, achieved, achieved, kitchen.goal, 0.25)["share_met_by_goal_threshold"] == 1
 
 
 def test_kitchen_tasks_reads_the_data_states_k_steps_ahead_as_their_subgoals(tmp_path: Path) -> None:
@@ -667,19 +671,21 @@ def test_kitchen_tasks_reads_the_data_states_k_steps_ahead_as_their_subgoals(tmp
     env = make_goal_env("FrankaKitchenGoal-v1")
     generate_dataset("FrankaKitchenGoal-v1", 600, seed=0).save(tmp_path / "data.npz")  # episodes of 280, 280, 40 steps
     achieved = kitchen_tasks.load_dataset(tmp_path / "data.npz", env=env).achieved_goal
+    dataset = kitchen_tasks.load_dataset(tmp_path / "data.npz", env=env)
     records = []
     for start, length in ((0, 281), (281, 281), (562, 41)):  # their states, the last one's included
         ahead = start + np.minimum(np.arange(length) + 50, length - 1)  # near an episode's end: its last state
         state, target = achieved[start : start + length], achieved[ahead]
-        records.append(kitchen_tasks.subgoal_record(env.unwrapped, state, target, env.unwrapped.goal))
-    with_subgoals = kitchen_tasks.dataset_tasks(tmp_path / "data.npz", env, subgoal_steps=50)
+        records.append(kitchen_tasks.subgoal_record(env.unwrapped, state, target, env.unwrapped.goal, 0.1))
+    with_subgoals = kitchen_tasks.dataset_tasks(dataset, env, subgoal_steps=50, goal_threshold=0.1)
     assert with_subgoals["episodes"] == 3
     expected = kitchen_tasks.summarise_subgoals(records)
-    for share in ("share_met_already", "share_at_goal"):
+    for share in ("share_met_already", "share_at_goal", "share_met_by_goal_threshold"):
         assert with_subgoals["subgoals"][share] == pytest.approx(expected[share])
     assert with_subgoals["subgoals"]["share_asks_to_move"] == pytest.approx(expected["share_asks_to_move"])
     assert with_subgoals["subgoals"]["share_asks_to_move"]["kettle"] > 0  # this seed's arm moves the kettle
-    assert kitchen_tasks.dataset_tasks(tmp_path / "data.npz", env, subgoal_steps=None)["subgoals"] is None
+    assert with_subgoals["subgoals"]["share_met_by_goal_threshold"] < with_subgoals["subgoals"]["share_met_already"]
+    assert kitchen_tasks.dataset_tasks(dataset, env, subgoal_steps=None, goal_threshold=None)["subgoals"] is None
 
 
 def test_kitchen_tasks_averages_v_over_the_data_by_tasks_done_and_their_change_k_steps_ahead(tmp_path: Path) -> None:
@@ -698,7 +704,8 @@ def test_kitchen_tasks_averages_v_over_the_data_by_tasks_done_and_their_change_k
             return kitchen.tasks_done(observation["achieved_goal"], observation["desired_goal"]).sum(-1).astype(float)
 
     generate_dataset("FrankaKitchenGoal-v1", 1200, seed=3).save(tmp_path / "data.npz")
-    values = kitchen_tasks.data_values(TasksDoneValue(), str(tmp_path / "data.npz"), env, chunk=100)
+    dataset = kitchen_tasks.load_dataset(tmp_path / "data.npz", env=env)
+    values = kitchen_tasks.data_values(TasksDoneValue(), dataset, env, chunk=100)
     by_done = values["value_by_tasks_done"]
     assert sum(entry["states"] for entry in by_done.values()) == 1205  # 1200 steps in 5 episodes: their states
     assert all(entry["mean"] == int(count) for count, entry in by_done.items()) and len(by_done) > 1
