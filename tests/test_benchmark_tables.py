@@ -451,10 +451,16 @@ def test_the_kitchen_subgoals_table_has_a_row_per_subgoal_model_and_one_for_its_
     sac_her = {"model_algo": "sac_her", "seed": 0, "model_steps": 50_000, "subgoal_steps": None, "subgoals": None}
     later = {**result, "model_steps": 60_000}  # its data's row is not repeated
     header, _, model, data, later_row = report.table_kitchen_subgoals([sac_her, later, result]).splitlines()
-    assert later_row.startswith("| DiffSubgoal | 1 | 25 | 60,000 |")
+    assert later_row.startswith("| DiffSubgoal | 1 | 25 | env's | 60,000 |")
     assert header.endswith("| steps whose subgoal moves the microwave | steps whose subgoal moves the kettle |")
-    assert model == "| DiffSubgoal | 1 | 25 | 50,000 | 0.973 | 0.000 | 0.000 | 0.072 |"
-    assert data == "| its prior data, the state k steps ahead | 1 | 25 | - | 0.882 | 0.000 | 0.000 | 0.072 |"
+    assert model == "| DiffSubgoal | 1 | 25 | env's | 50,000 | 0.973 | - | 0.000 | 0.000 | 0.072 |"
+    assert data == "| its prior data, the state k steps ahead | 1 | 25 | env's | - | 0.882 | - | 0.000 | 0.000 | 0.072 |"
+    # a model with its own goal-reached radius: that test's share, and its data's row again (other test, same data)
+    radius = {**result, "goal_threshold": 0.1, "subgoals": {**shares(0.973), "share_met_by_goal_threshold": 0.5},
+              "dataset": {"subgoals": {**shares(0.882), "share_met_by_goal_threshold": 0.49}}}  # fmt: skip
+    rows = report.table_kitchen_subgoals([result, radius]).splitlines()[2:]
+    assert rows[2] == "| DiffSubgoal | 1 | 25 | L2 <= 0.1 | 50,000 | 0.973 | 0.500 | 0.000 | 0.000 | 0.072 |"
+    assert rows[3].startswith("| its prior data, the state k steps ahead | 1 | 25 | L2 <= 0.1 | - | 0.882 | 0.490 |")
     assert report.table_kitchen_subgoals([sac_her]).count("\n") == 1  # the header only
 
 
