@@ -108,6 +108,16 @@ def test_train_resumes_after_sigkill(tmp_path: Path) -> None:
     assert result["dataset_seconds"] == 0.0  # SAC learns from no dataset
 
 
+def test_a_checkpoint_from_before_the_provenance_record_resumes_with_its_processes_marked_unknown() -> None:
+    train = import_benchmark_script("train")
+    now = {"commit": "c" * 40}
+    old_checkpoint = {"resumed_at": [400]}  # saved by a resumed run of a commit that kept no provenance in checkpoints
+    history = train.RunHistory(now).resumed(old_checkpoint, 800)
+    assert history.resumed_at == [400, 800] and history.earlier_provenance == [None, None]
+    later = train.RunHistory(now).resumed(history.as_dict(), 1200)  # as its checkpoint keeps it
+    assert later.resumed_at == [400, 800, 1200] and later.earlier_provenance == [None, None, now]
+
+
 def test_train_killed_within_the_offline_phase_resumes_within_it(tmp_path: Path) -> None:
     """DiffSubgoal's pretraining is checkpointed every --pretrain-checkpoint-freq updates; --resume goes on from there."""
     command = [sys.executable, str(TRAIN), "--algo", "diffsubgoal", "--env", "PointMaze_UMaze-v3", *TINY.split()]
