@@ -808,8 +808,15 @@ def table_object_motion(results: list[dict]) -> str:
 
 
 def kitchen_file_order(result: dict) -> tuple:
-    """``kitchen_tasks.py`` files by algorithm, seed, subgoal step k (DiffSubgoal's) and online steps."""
-    return label_order(result["model_algo"]), result["seed"], result.get("subgoal_steps") or 0, result.get("model_steps", 0)
+    """``kitchen_tasks.py`` files by algorithm, seed, subgoal step k and goal-reached radius (DiffSubgoal's), online steps."""
+    algo, seed, k = label_order(result["model_algo"]), result["seed"], result.get("subgoal_steps") or 0
+    return algo, seed, k, result.get("goal_threshold") or 0.0, result.get("model_steps", 0)
+
+
+def subgoal_settings(result: dict) -> str:
+    """A ``kitchen_tasks.py`` file's k, with its model's goal-reached radius where it has one ("-" without subgoals)."""
+    k, threshold = result.get("subgoal_steps"), result.get("goal_threshold")
+    return "-" if not k else str(k) if threshold is None else f"{k}, reached: L2 <= {threshold}"
 
 
 def table_kitchen_tasks(results: list[dict]) -> str:
@@ -840,7 +847,7 @@ def table_kitchen_tasks(results: list[dict]) -> str:
     data_shown = set()
     for result in sorted(results, key=kitchen_file_order):
         algo, provenance = result["model_algo"], provenance_cell(result.get("provenance"))
-        steps, k = f"{result['model_steps']:,}", result.get("subgoal_steps") or "-"
+        steps, k = f"{result['model_steps']:,}", subgoal_settings(result)
         lines.append(row(LABELS.get(algo, algo), result["seed"], k, steps, len(result["episodes"]), result, provenance))
         data = result.get("dataset")
         same_data = data and (result["seed"], json.dumps(data["per_task"], sort_keys=True))
@@ -908,14 +915,14 @@ def table_kitchen_values(results: list[dict]) -> str:
     shown = set()
     for result in sorted(rows, key=kitchen_file_order):
         values = result["dataset"]["values"]
-        same = (result["seed"], result["subgoal_steps"], json.dumps(values, sort_keys=True))
+        same = (result["seed"], subgoal_settings(result), json.dumps(values, sort_keys=True))
         if same in shown:  # another model of the seed and k with the same V (V is not trained online by default)
             continue
         shown.add(same)
         by_done = means(values["value_by_tasks_done"], [str(count) for count in range(5)], "states")
         by_change = means(values["advantage_by_change"], ["fall", "stay", "rise"], "pairs")
         label = LABELS.get(result["model_algo"], result["model_algo"])
-        lines.append(f"| {label} | {result['seed']} | {result['subgoal_steps']} | {by_done} | {by_change} |")
+        lines.append(f"| {label} | {result['seed']} | {subgoal_settings(result)} | {by_done} | {by_change} |")
     return "\n".join(lines)
 
 

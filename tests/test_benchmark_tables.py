@@ -440,6 +440,13 @@ def test_the_kitchen_tasks_table_has_a_row_per_model_and_one_for_its_data():
     assert data.startswith("| its prior data | 0 | - | - | 357 | 0.25 | 1.25 | 0.25 / 0.50 / 0.75 |")
     assert other.startswith("| DiffSubgoal | 0 | 50 | 0 | 50 | 0.00 |")
     assert report.table_kitchen_tasks([{**result, "dataset": None}]).count("\n") == 2
+    radius = {**result, "goal_threshold": 0.1}  # a model with its own goal-reached radius says so in its k column
+    assert (
+        report.table_kitchen_tasks([radius])
+        .splitlines()[2]
+        .startswith("| DiffSubgoal | 0 | 25, reached: L2 <= 0.1 | 50,000 |")
+    )
+    assert report.subgoal_settings({"subgoal_steps": None}) == "-"  # SAC's files
 
 
 def test_the_kitchen_subgoals_table_has_a_row_per_subgoal_model_and_one_for_its_data_targets():
