@@ -141,3 +141,21 @@ def import_benchmark_script(name: str) -> ModuleType:
         return importlib.import_module(name)
     finally:
         sys.path.remove(folder)
+
+
+def assert_diffsubgoal_learns_on_widened_goals(env, goals, goal_dim: int) -> None:
+    """
+    DiffSubgoal trains on a position-in-goal wrapper's env and data (``goal_threshold`` 0.05 over the whole goal), with
+    ``goal_dim``-D subgoals, and a goal whose position part (the first 3) is elsewhere is not reached.
+    """
+    from sb3_diffsubgoal import DiffSubgoal
+
+    model = DiffSubgoal("MultiInputPolicy", env, **tiny(offline_dataset=goals, subgoal_steps=5, goal_threshold=0.05))
+    model.learn(250)
+    observation, _ = env.reset(seed=1)
+    assert model.predict_subgoal(observation).shape[-1] == goal_dim
+    achieved = goals.achieved_goal[:1]
+    position_elsewhere = achieved.copy()
+    position_elsewhere[:, :3] += 0.2
+    assert model.replay_buffer.goal_reached(achieved, achieved).tolist() == [True]
+    assert model.replay_buffer.goal_reached(achieved, position_elsewhere).tolist() == [False]

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import tiny
+from helpers import assert_diffsubgoal_learns_on_widened_goals
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_diffsubgoal import DiffSubgoal
 from sb3_diffsubgoal.common.wrappers import make_goal_env
 from sb3_diffsubgoal.datasets import generate_dataset
 from sb3_diffsubgoal.envs.gripper_goal import GripperInGoal, with_gripper_in_goal
@@ -71,12 +70,4 @@ def test_data_get_the_wrapped_envs_goals_and_diffsubgoal_learns_on_them() -> Non
     with pytest.raises(ValueError, match="goal dim 6"):
         with_gripper_in_goal(goals)
 
-    model = DiffSubgoal("MultiInputPolicy", env, **tiny(offline_dataset=goals, subgoal_steps=5, goal_threshold=0.05))
-    model.learn(250)
-    observation, _ = env.reset(seed=1)
-    assert model.predict_subgoal(observation).shape[-1] == 6
-    achieved = goals.achieved_goal[:1]
-    gripper_elsewhere = achieved.copy()
-    gripper_elsewhere[:, :3] += 0.2
-    assert model.replay_buffer.goal_reached(achieved, achieved).tolist() == [True]
-    assert model.replay_buffer.goal_reached(achieved, gripper_elsewhere).tolist() == [False]
+    assert_diffsubgoal_learns_on_widened_goals(env, goals, goal_dim=6)

@@ -1,0 +1,80 @@
+"""EndEffectorInGoal: the kitchen's goals with the end effector's position, the env's tasks themselves unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import assert_diffsubgoal_learns_on_widened_goals
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_diffsubgoal.common.wrappers import make_goal_env
+from sb3_diffsubgoal.datasets import generate_dataset
+from sb3_diffsubgoal.envs.kitchen_arm_goal import EndEffectorInGoal, with_end_effector_in_goal
+
+ENV_ID = "FrankaKitchenGoal-v1"
+
+
+def _end_effector(env) -> np.ndarray:
+    robot = env.unwrapped.robot
+    return robot.data.site("end_effector").xpos.copy()
+
+
+def test_goals_hold_the_end_effector_and_the_reward_and_success_stay_the_envs() -> None:
+    """Achieved goal = [end-effector site, object joints] (the site from the observed joint angles, within their
+    noise), desired = [home, task targets]; the same actions give the bare env's rewards and successes, and
+    ``compute_reward`` (as HER calls it, through a monitored VecEnv) reads the objects' part only."""
+    bare, wrapped = make_goal_env(ENV_ID), EndEffectorInGoal(make_goal_env(ENV_ID))
+    observation, _ = bare.reset(seed=3)
+    wrapped_observation, _ = wrapped.reset(seed=3)
+    home = wrapped_observation["desired_goal"][:3]
+    assert np.linalg.norm(wrapped_observation["achieved_goal"][:3] - home) < 0.01  # a reset puts the arm at home
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        assert wrapped.observation_space.contains(wrapped_observation)
+        assert np.linalg.norm(wrapped_observation["achieved_goal"][:3] - _end_effector(wrapped)) < 0.005
+        assert np.allclose(wrapped_observation["achieved_goal"][3:], observation["achieved_goal"], atol=0.01)
+        assert np.array_equal(wrapped_observation["desired_goal"], np.concatenate([home, observation["desired_goal"]]))
+        action = rng.uniform(-1, 1, bare.action_space.shape)
+        observation, reward, _, _, info = bare.step(action)
+        wrapped_observation, wrapped_reward, _, _, wrapped_info = wrapped.step(action)
+        assert wrapped_reward == reward and wrapped_info["is_success"] == info["is_success"]
+    assert np.linalg.norm(wrapped_observation["achieved_goal"][:3] - home) > 0.05  # random actions moved the arm
+
+    goal = wrapped_observation["desired_goal"]
+    tasks_done_arm_away = np.concatenate([goal[:3] + 0.5, goal[3:]])
+    venv = DummyVecEnv([lambda: Monitor(EndEffectorInGoal(make_goal_env(ENV_ID)))])
+    rewards = venv.env_method(
+        "compute_reward", np.stack([tasks_done_arm_away, wrapped_observation["achieved_goal"]]), np.stack([goal, goal]),
+        [{}, {}], indices=[0],
+    )[0]  # fmt: skip
+    assert rewards[0] == 4.0 and rewards[1] == bare.unwrapped.compute_reward(observation["achieved_goal"], goal[3:], None)
+
+
+def test_an_env_other_than_the_kitchen_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"EndEffectorInGoal needs FrankaKitchenGoal-v1, got FetchReach-v4"):
+        EndEffectorInGoal(make_goal_env("FetchReach-v4"))
+
+
+def test_data_get_the_wrapped_envs_goals_and_diffsubgoal_learns_on_them() -> None:
+    """``with_end_effector_in_goal`` gives the data the wrapped env's goals (each episode starts with the arm at
+    home), refuses other envs' data, and DiffSubgoal trains on them with 14-D subgoals, its goal-reached test reading
+    the end effector too."""
+    env = EndEffectorInGoal(make_goal_env(ENV_ID))
+    data = generate_dataset(ENV_ID, 400, seed=0, progress_bar=False)
+    with pytest.raises(ValueError, match="achieved_goal"):
+        data.check_compatible(env)
+    goals = with_end_effector_in_goal(data)
+    goals.check_compatible(env)
+    assert (
+        np.array_equal(goals.achieved_goal[:, 3:], data.achieved_goal)
+        and goals.metadata["goal_space"] == "end_effector_in_goal"
+    )
+    starts = np.concatenate([[0], np.cumsum(data.episode_lengths)[:-1]])
+    home = env.kinematics.home
+    assert np.linalg.norm(goals.achieved_goal[starts, :3] - home, axis=1).max() < 0.01
+    assert np.median(np.linalg.norm(goals.achieved_goal[:, :3] - home, axis=1)) > 0.1  # the scripted arm travels
+    with pytest.raises(ValueError, match="goal dim 14"):
+        with_end_effector_in_goal(goals)
+
+    assert_diffsubgoal_learns_on_widened_goals(env, goals, goal_dim=14)
