@@ -256,6 +256,17 @@ GRIDS = {
         cell_args="--steps 50000 --eval-freq 10000",
         variants=(("k50_threshold0.1", "--subgoal-steps 50 " + algo_kwargs_argument({"goal_threshold": 0.1})),),
     ),
+    # The end effector in the goal (EndEffectorInGoal, its data's goals too; train.py --gripper-in-goal) with the
+    # goal-reached test on the whole [end effector, objects] vector at 5 cm, as FetchPickAndPlace's gripper_in_goal:
+    # subgoals that say where the arm goes while the objects are still (the data's state k steps ahead is reached by
+    # that test in 7 % of the steps at k = 25)
+    "kitchen_50k_end_effector_goal": Grid(
+        envs=("FrankaKitchenGoal-v1",),
+        algos=("diffsubgoal",),
+        seeds=(0, 1, 2),
+        cell_args="--steps 50000 --eval-freq 10000 --gripper-in-goal",
+        variants=(("end_effector_in_goal", algo_kwargs_argument({"goal_threshold": 0.05})),),
+    ),
     # GCSL (issue 11) on the reach tasks, into the same results folder as their grids (--results)
     "gcsl_reach": Grid(envs=("SawyerReach-v1", "FetchReach-v4"), algos=("gcsl",)),
     # The paper's "RND" baseline (online SAC with the bonus, no HER) on the reach tasks, likewise

@@ -68,6 +68,8 @@ from sb3_diffsubgoal.datasets import (
 from sb3_diffsubgoal.datasets.cache import cache_file, write_atomically
 from sb3_diffsubgoal.datasets.generate import find_generator
 from sb3_diffsubgoal.envs.gripper_goal import GripperInGoal, with_gripper_in_goal
+from sb3_diffsubgoal.envs.kitchen import FrankaKitchenGoalEnv
+from sb3_diffsubgoal.envs.kitchen_arm_goal import EndEffectorInGoal, with_end_effector_in_goal
 from sb3_diffsubgoal.envs.mazes import maze_layout
 from sb3_diffsubgoal.offline_to_online import OfflineToOnline
 
@@ -135,12 +137,27 @@ def settings(args: argparse.Namespace) -> dict:
     return {**values, "rnd_coef": rnd_coef(args)}
 
 
+def position_in_goal(env: gym.Env) -> gym.Env:
+    """``--gripper-in-goal``'s wrapper: the kitchen's end effector (EndEffectorInGoal), else a Fetch gripper."""
+    return EndEffectorInGoal(env) if isinstance(env.unwrapped, FrankaKitchenGoalEnv) else GripperInGoal(env)
+
+
+def dataset_position_in_goal(dataset: ObservationDataset, env: gym.Env) -> ObservationDataset:
+    """The generated data with the goals of :func:`position_in_goal`'s wrapper of ``env`` (wrapped or not)."""
+    kitchen = env.unwrapped
+    return (
+        with_end_effector_in_goal(dataset, kitchen)
+        if isinstance(kitchen, FrankaKitchenGoalEnv)
+        else with_gripper_in_goal(dataset)
+    )
+
+
 def evaluation_env(args: argparse.Namespace) -> gym.Env:
     """The env a run evaluates on, and trains on before the training env's own wrappers: every algorithm sees it as
     the data generator does (``make_goal_env``; AntMaze: 27-D observations), with ``--goal-cell``, ``--action-scale``
     and ``--gripper-in-goal`` applied."""
     env = make_goal_env(args.env, ends_at_goal=True, **goal_cell_kwargs(args))
-    env = GripperInGoal(env) if args.gripper_in_goal else env
+    env = position_in_goal(env) if args.gripper_in_goal else env
     return ScaleAction(env, args.action_scale) if args.action_scale != 1.0 else env
 
 
@@ -315,7 +332,7 @@ def build_model(args: argparse.Namespace, env):
     if args.algo == "diffsubgoal":
         dataset_path = cached_dataset_path(args.env, args.dataset_steps, seed=1000 + args.seed, cache_dir=args.out_dir)
         dataset = load_dataset(dataset_path)
-        dataset = with_gripper_in_goal(dataset) if args.gripper_in_goal else dataset  # the generator's goals: the object's
+        dataset = dataset_position_in_goal(dataset, env) if args.gripper_in_goal else dataset  # the generator's: the env's
         dataset.check_compatible(env)
         if args.corrupt is not None:  # the paper's data-quality ablations, on the same generated data
             dataset = corrupt(dataset, args.corrupt, seed=args.seed, **corrupt_kwargs(args, env))
@@ -540,8 +557,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--action-scale", type=float, default=1.0,
                         help="factor in (0, 1] on the agent's actions, training and evaluation (ScaleAction)")  # fmt: skip
     parser.add_argument("--gripper-in-goal", action="store_true",
-                        help="Fetch object tasks: goals [gripper xyz, object xyz], the data's too (GripperInGoal); "
-                             "success and reward stay the env's")  # fmt: skip
+                        help="Fetch object tasks: goals [gripper xyz, object xyz] (GripperInGoal); the kitchen: [end "
+                             "effector xyz, object joints] (EndEffectorInGoal); the data's too; success and reward stay "
+                             "the env's")  # fmt: skip
     parser.add_argument("--pretrained-dir", default=None, help="save / reuse DiffSubgoal's offline phase here")
     parser.add_argument("--checkpoint-dir", default=None, help="checkpoint after every evaluation into this folder")
     parser.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --checkpoint-dir")

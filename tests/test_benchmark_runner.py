@@ -395,6 +395,7 @@ def test_gripper_in_goal_wraps_the_env_and_is_refused_where_the_prior_data_keep_
     (False for runs recorded before it), and is refused, before anything runs, for the algorithms whose prior data or
     saved offline phase keep the env's goals."""
     from sb3_diffsubgoal.envs.gripper_goal import GripperInGoal
+    from sb3_diffsubgoal.envs.kitchen_arm_goal import EndEffectorInGoal
 
     import_benchmark_script("grid")
     train = sys.modules["train"]
@@ -402,6 +403,10 @@ def test_gripper_in_goal_wraps_the_env_and_is_refused_where_the_prior_data_keep_
     args = parse(["--algo", "diffsubgoal", "--env", "FetchPickAndPlace-v4", "--gripper-in-goal"])
     assert isinstance(train.evaluation_env(args), GripperInGoal) and train.settings(args)["gripper_in_goal"]
     assert not isinstance(train.evaluation_env(parse(["--algo", "sac_her", "--env", "FetchPickAndPlace-v4"])), GripperInGoal)
+    assert isinstance(  # the kitchen's: its end effector
+        train.evaluation_env(parse(["--algo", "sac_her", "--env", "FrankaKitchenGoal-v1", "--gripper-in-goal"])),
+        EndEffectorInGoal,
+    )
     assert train.SETTINGS_BEFORE_THEY_EXISTED["gripper_in_goal"] is False
     for extra in (["--algo", "explore"], ["--algo", "cql"], ["--algo", "diffsubgoal", "--pretrained-dir", str(tmp_path)]):
         command = [sys.executable, str(TRAIN), *extra, "--env", "FetchPickAndPlace-v4", "--gripper-in-goal", "--out-dir",
