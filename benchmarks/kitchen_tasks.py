@@ -28,9 +28,21 @@ from train import evaluation_env
 from sb3_diffsubgoal.common.evaluation import record_episode
 from sb3_diffsubgoal.datasets import ObservationDataset, load_dataset
 from sb3_diffsubgoal.envs.kitchen import KITCHEN_GOAL_ID, TASK_THRESHOLD, goal_slices
+from sb3_diffsubgoal.envs.kitchen_arm_goal import EndEffectorInGoal, with_end_effector_in_goal
 
 MOVED = 0.05  # a task object whose joints moved by more than this (L2, radians or metres) from the reset was touched
 ARM_JOINTS = slice(0, 7)  # the observation's first 7 entries: the arm's joint angles (then 2 finger joints)
+
+
+def objects(kitchen, goals: np.ndarray) -> np.ndarray:
+    """The task objects' part of goals ``(..., G)``: all of the env's, the end of ``EndEffectorInGoal``'s."""
+    return goals[..., goals.shape[-1] - kitchen.goal.shape[0] :]
+
+
+def desired_goal(env) -> np.ndarray:
+    """The env's desired goal (fixed in the kitchen; with ``EndEffectorInGoal``, the arm's home position first)."""
+    kitchen = env.unwrapped
+    return np.concatenate([env.kinematics.home, kitchen.goal]) if isinstance(env, EndEffectorInGoal) else kitchen.goal
 
 
 def episode_record(kitchen, achieved: np.ndarray, arm: np.ndarray, desired: np.ndarray) -> dict:
@@ -39,6 +51,7 @@ def episode_record(kitchen, achieved: np.ndarray, arm: np.ndarray, desired: np.n
     the arm's joints travelled from the first state, and per task: done at the end, done at any step, and the largest
     distance of its object's joints from where they were at the first state.
     """
+    achieved, desired = objects(kitchen, achieved), objects(kitchen, desired)
     done = kitchen.tasks_done(achieved, desired[None])
     tasks = {
         task: {
@@ -66,6 +79,9 @@ def subgoal_record(
     the whole goal), also the share met already by that test (``share_met_by_goal_threshold``), the one its low level
     is rewarded by.
     """
+    if goal_threshold is not None:  # the model's test reads the whole goal (an end effector's position too)
+        by_radius = float(np.mean(np.linalg.norm(subgoals - achieved, axis=-1) <= goal_threshold))
+    achieved, subgoals, desired = objects(kitchen, achieved), objects(kitchen, subgoals), objects(kitchen, desired)
     met = kitchen.tasks_done(achieved, subgoals).all(-1)
     at_goal = kitchen.tasks_done(subgoals, desired[None]).all(-1)
     asks = {
@@ -74,7 +90,7 @@ def subgoal_record(
     }
     record = {"share_met_already": float(met.mean()), "share_at_goal": float(at_goal.mean()), "share_asks_to_move": asks}
     if goal_threshold is not None:
-        record["share_met_by_goal_threshold"] = float(np.mean(np.linalg.norm(subgoals - achieved, axis=-1) <= goal_threshold))
+        record["share_met_by_goal_threshold"] = by_radius
     return record
 
 
@@ -152,9 +168,9 @@ def dataset_tasks(dataset: ObservationDataset, env, subgoal_steps: int | None, g
     for achieved, observations, episode_targets in zip(
         np.split(dataset.achieved_goal, starts), np.split(dataset.observation, starts), targets, strict=True
     ):
-        record = episode_record(env.unwrapped, achieved, observations[:, ARM_JOINTS], env.unwrapped.goal)
+        record = episode_record(env.unwrapped, achieved, observations[:, ARM_JOINTS], desired_goal(env))
         if episode_targets is not None:
-            record["subgoals"] = subgoal_record(env.unwrapped, achieved, episode_targets, env.unwrapped.goal, goal_threshold)
+            record["subgoals"] = subgoal_record(env.unwrapped, achieved, episode_targets, desired_goal(env), goal_threshold)
         episodes.append(record)
     return {"episodes": len(episodes), **summarise(episodes)}
 
@@ -166,7 +182,7 @@ def data_values(model, dataset: ObservationDataset, env, chunk: int = 20_000) ->
     (section 3) over the pairs whose tasks done fall, stay or rise from s_t to the state k steps ahead.
     """
     kitchen = env.unwrapped
-    goals = np.repeat(kitchen.goal[None], len(dataset.observation), axis=0)
+    goals = np.repeat(desired_goal(env)[None], len(dataset.observation), axis=0)
     observations = {"observation": dataset.observation, "achieved_goal": dataset.achieved_goal, "desired_goal": goals}
     values = np.concatenate(
         [
@@ -174,7 +190,7 @@ def data_values(model, dataset: ObservationDataset, env, chunk: int = 20_000) ->
             for start in range(0, len(dataset.observation), chunk)
         ]
     )
-    done = kitchen.tasks_done(dataset.achieved_goal, kitchen.goal[None]).sum(-1)
+    done = kitchen.tasks_done(objects(kitchen, dataset.achieved_goal), kitchen.goal[None]).sum(-1)
     ahead = indices_ahead(dataset.episode_lengths, model.subgoal_steps)
     change, advantage = np.sign(done[ahead] - done), values[ahead] - values
     signs = {"fall": -1, "stay": 0, "rise": 1}
@@ -195,7 +211,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_model_arguments(parser, env_help=KITCHEN_GOAL_ID)
     parser.add_argument("--dataset", default=None, help="the cell's prior data (.npz): the same counts for its episodes")
-    parser.set_defaults(goal_cell=None, action_scale=1.0, gripper_in_goal=False)  # train.py's evaluation env options
+    parser.add_argument("--gripper-in-goal", action="store_true", help="the model was trained on EndEffectorInGoal's goals")
+    parser.set_defaults(goal_cell=None, action_scale=1.0)  # train.py's evaluation env options
     args = parser.parse_args()
     if args.env != KITCHEN_GOAL_ID:
         parser.error(f"--env must be {KITCHEN_GOAL_ID}, got {args.env}")
@@ -209,7 +226,9 @@ def main() -> None:
         )
     subgoal_steps = getattr(model, "subgoal_steps", None)  # DiffSubgoal's k
     goal_threshold = getattr(model, "goal_threshold", None)  # and its goal-reached radius (None: the env's test)
-    dataset = load_dataset(args.dataset, env=env) if args.dataset else None
+    dataset = load_dataset(args.dataset, env=env.unwrapped) if args.dataset else None
+    if dataset is not None and args.gripper_in_goal:  # the data's goals as the model's
+        dataset = with_end_effector_in_goal(dataset, env.unwrapped)
     data = dataset_tasks(dataset, env, subgoal_steps, goal_threshold) if dataset is not None else None
     if data is not None and subgoal_steps is not None:
         data["values"] = data_values(model, dataset, env)

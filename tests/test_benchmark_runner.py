@@ -757,6 +757,36 @@ def test_kitchen_tasks_runs_a_saved_model_and_counts_its_data(tmp_path: Path) ->
     assert wrong.returncode != 0 and "--env must be FrankaKitchenGoal-v1, got FetchReach-v4" in wrong.stderr
 
 
+def test_kitchen_tasks_reads_a_model_of_end_effector_goals_on_the_objects_part(tmp_path: Path) -> None:
+    """With ``--gripper-in-goal`` a model trained on EndEffectorInGoal's 14-D goals is replayed on that env, its data
+    get the same goals, the tasks are counted on the objects' part and the model's radius on the whole goal."""
+    from sb3_diffsubgoal import DiffSubgoal
+    from sb3_diffsubgoal.common.wrappers import make_goal_env
+    from sb3_diffsubgoal.datasets import generate_dataset
+    from sb3_diffsubgoal.envs.kitchen_arm_goal import EndEffectorInGoal, with_end_effector_in_goal
+
+    env = EndEffectorInGoal(make_goal_env("FrankaKitchenGoal-v1"))
+    data = generate_dataset("FrankaKitchenGoal-v1", 600, seed=0)
+    data.save(tmp_path / "data.npz")
+    model = DiffSubgoal("MultiInputPolicy", env, offline_dataset=with_end_effector_in_goal(data), pretrain_steps=4,
+                        pretrain_batch_size=8, value_net_arch=[8], subgoal_net_arch=[8], policy_kwargs=dict(net_arch=[8]),
+                        buffer_size=1000, learning_starts=50, batch_size=8, goal_threshold=0.05, device="cpu")  # fmt: skip
+    model.learn(60)
+    model.save(tmp_path / "model.zip")
+    output = tmp_path / "tasks.json"
+    command = [sys.executable, str(REPO / "benchmarks" / "kitchen_tasks.py"), "--model", str(tmp_path / "model.zip"),
+               "--env", "FrankaKitchenGoal-v1", "--episodes", "1", "--dataset", str(tmp_path / "data.npz"),
+               "--output", str(output), "--gripper-in-goal"]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, env=_environment(), timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(output.read_text())
+    assert result["goal_threshold"] == 0.05 and result["dataset"]["episodes"] == 3
+    data_subgoals = result["dataset"]["subgoals"]  # k = 25 ahead: the arm has moved, the objects mostly not
+    assert data_subgoals["share_met_by_goal_threshold"] < data_subgoals["share_met_already"]
+    assert 0 <= result["subgoals"]["share_met_by_goal_threshold"] <= 1
+    assert set(result["dataset"]["values"]["value_by_tasks_done"]) <= {"0", "1", "2", "3", "4"}
+
+
 def test_kitchen_tasks_refuses_a_diffsubgoal_model_saved_within_its_pretraining(tmp_path: Path) -> None:
     """Until its offline phase is complete a DiffSubgoal model pursues the env's goal: its subgoals say nothing."""
     from sb3_diffsubgoal import DiffSubgoal
