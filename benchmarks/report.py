@@ -814,9 +814,14 @@ def kitchen_file_order(result: dict) -> tuple:
 
 
 def subgoal_settings(result: dict) -> str:
-    """A ``kitchen_tasks.py`` file's k, with its model's goal-reached radius where it has one ("-" without subgoals)."""
+    """
+    A ``kitchen_tasks.py`` file's k, with its model's goal-reached radius where it has one and whether its goals hold
+    the end effector (its recorded command has ``--gripper-in-goal``); "-" without subgoals.
+    """
     k, threshold = result.get("subgoal_steps"), result.get("goal_threshold")
-    return "-" if not k else str(k) if threshold is None else f"{k}, reached: L2 <= {threshold}"
+    end_effector = "--gripper-in-goal" in ((result.get("provenance") or {}).get("command") or "").split()
+    settings = "-" if not k else str(k) if threshold is None else f"{k}, reached: L2 <= {threshold}"
+    return f"{settings}, end effector in goal" if k and end_effector else settings
 
 
 def table_kitchen_tasks(results: list[dict]) -> str:

@@ -447,6 +447,8 @@ def test_the_kitchen_tasks_table_has_a_row_per_model_and_one_for_its_data():
         .startswith("| DiffSubgoal | 0 | 25, reached: L2 <= 0.1 | 50,000 |")
     )
     assert report.subgoal_settings({"subgoal_steps": None}) == "-"  # SAC's files
+    arm = {**radius, "provenance": {"command": "python kitchen_tasks.py --model m.zip --gripper-in-goal"}}
+    assert report.subgoal_settings(arm) == "25, reached: L2 <= 0.1, end effector in goal"
 
 
 def test_the_kitchen_subgoals_table_has_a_row_per_subgoal_model_and_one_for_its_data_targets():
