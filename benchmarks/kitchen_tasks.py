@@ -23,12 +23,12 @@ import argparse
 
 import numpy as np
 from model_episodes import add_model_arguments, load_cell_model, replay_and_write
-from train import evaluation_env
+from train import dataset_position_in_goal, evaluation_env
 
 from sb3_diffsubgoal.common.evaluation import record_episode
 from sb3_diffsubgoal.datasets import ObservationDataset, load_dataset
+from sb3_diffsubgoal.envs.gripper_goal import PositionInGoal
 from sb3_diffsubgoal.envs.kitchen import KITCHEN_GOAL_ID, TASK_THRESHOLD, goal_slices
-from sb3_diffsubgoal.envs.kitchen_arm_goal import EndEffectorInGoal, with_end_effector_in_goal
 
 MOVED = 0.05  # a task object whose joints moved by more than this (L2, radians or metres) from the reset was touched
 ARM_JOINTS = slice(0, 7)  # the observation's first 7 entries: the arm's joint angles (then 2 finger joints)
@@ -41,8 +41,8 @@ def objects(kitchen, goals: np.ndarray) -> np.ndarray:
 
 def desired_goal(env) -> np.ndarray:
     """The env's desired goal (fixed in the kitchen; with ``EndEffectorInGoal``, the arm's home position first)."""
-    kitchen = env.unwrapped
-    return np.concatenate([env.kinematics.home, kitchen.goal]) if isinstance(env, EndEffectorInGoal) else kitchen.goal
+    goal = env.unwrapped.goal
+    return np.concatenate([env.position_target(goal), goal]) if isinstance(env, PositionInGoal) else goal
 
 
 def episode_record(kitchen, achieved: np.ndarray, arm: np.ndarray, desired: np.ndarray) -> dict:
@@ -164,13 +164,13 @@ def dataset_tasks(dataset: ObservationDataset, env, subgoal_steps: int | None, g
     starts = np.cumsum(dataset.episode_lengths)[:-1]
     ahead = None if subgoal_steps is None else dataset.achieved_goal[indices_ahead(dataset.episode_lengths, subgoal_steps)]
     targets = np.split(ahead, starts) if ahead is not None else [None] * len(dataset.episode_lengths)
-    episodes = []
+    desired, episodes = desired_goal(env), []
     for achieved, observations, episode_targets in zip(
         np.split(dataset.achieved_goal, starts), np.split(dataset.observation, starts), targets, strict=True
     ):
-        record = episode_record(env.unwrapped, achieved, observations[:, ARM_JOINTS], desired_goal(env))
+        record = episode_record(env.unwrapped, achieved, observations[:, ARM_JOINTS], desired)
         if episode_targets is not None:
-            record["subgoals"] = subgoal_record(env.unwrapped, achieved, episode_targets, desired_goal(env), goal_threshold)
+            record["subgoals"] = subgoal_record(env.unwrapped, achieved, episode_targets, desired, goal_threshold)
         episodes.append(record)
     return {"episodes": len(episodes), **summarise(episodes)}
 
@@ -228,7 +228,7 @@ def main() -> None:
     goal_threshold = getattr(model, "goal_threshold", None)  # and its goal-reached radius (None: the env's test)
     dataset = load_dataset(args.dataset, env=env.unwrapped) if args.dataset else None
     if dataset is not None and args.gripper_in_goal:  # the data's goals as the model's
-        dataset = with_end_effector_in_goal(dataset, env.unwrapped)
+        dataset = dataset_position_in_goal(dataset, env)
     data = dataset_tasks(dataset, env, subgoal_steps, goal_threshold) if dataset is not None else None
     if data is not None and subgoal_steps is not None:
         data["values"] = data_values(model, dataset, env)

@@ -819,9 +819,13 @@ def subgoal_settings(result: dict) -> str:
     the end effector (its recorded command has ``--gripper-in-goal``); "-" without subgoals.
     """
     k, threshold = result.get("subgoal_steps"), result.get("goal_threshold")
-    end_effector = "--gripper-in-goal" in ((result.get("provenance") or {}).get("command") or "").split()
     settings = "-" if not k else str(k) if threshold is None else f"{k}, reached: L2 <= {threshold}"
-    return f"{settings}, end effector in goal" if k and end_effector else settings
+    return f"{settings}, end effector in goal" if k and end_effector_goal(result) else settings
+
+
+def end_effector_goal(result: dict) -> bool:
+    """Whether a ``kitchen_tasks.py`` file's model has the end effector in its goals (its command's ``--gripper-in-goal``)."""
+    return "--gripper-in-goal" in ((result.get("provenance") or {}).get("command") or "").split()
 
 
 def table_kitchen_tasks(results: list[dict]) -> str:
@@ -890,11 +894,13 @@ def table_kitchen_subgoals(results: list[dict]) -> str:
     for result in sorted(rows, key=kitchen_file_order):
         algo, data, k = result["model_algo"], result.get("dataset") or {}, result.get("subgoal_steps", "-")
         threshold = result.get("goal_threshold")
-        test = "env's" if threshold is None else f"L2 <= {threshold}"
+        test = ("env's" if threshold is None else f"L2 <= {threshold}") + (
+            ", end effector in goal" if end_effector_goal(result) else ""
+        )
         steps = f"{result['model_steps']:,}"
         lines.append(row(LABELS.get(algo, algo), result["seed"], k, test, steps, result["subgoals"]))
-        if data.get("subgoals") and (result["seed"], k, threshold) not in data_shown:  # once per seed's data, k, test
-            data_shown.add((result["seed"], k, threshold))
+        if data.get("subgoals") and (result["seed"], k, test) not in data_shown:  # once per seed's data, k, test
+            data_shown.add((result["seed"], k, test))
             lines.append(row("its prior data, the state k steps ahead", result["seed"], k, test, "-", data["subgoals"]))
     return "\n".join(lines)
 
