@@ -159,3 +159,22 @@ def assert_diffsubgoal_learns_on_widened_goals(env, goals, goal_dim: int) -> Non
     position_elsewhere[:, :3] += 0.2
     assert model.replay_buffer.goal_reached(achieved, achieved).tolist() == [True]
     assert model.replay_buffer.goal_reached(achieved, position_elsewhere).tolist() == [False]
+
+
+def widened_dataset(env, env_id: str, n_steps: int, widen) -> tuple:
+    """
+    Generated data of ``env_id`` and ``widen(data)``, for a position-in-goal wrapper ``env``: the bare data do not fit
+    the wrapped env (its ``achieved_goal`` is wider), the widened ones do.
+
+    :return: ``(data, widened data)``
+    """
+    import pytest
+
+    from sb3_diffsubgoal.datasets import generate_dataset
+
+    data = generate_dataset(env_id, n_steps, seed=0, progress_bar=False)
+    with pytest.raises(ValueError, match="achieved_goal"):
+        data.check_compatible(env)
+    goals = widen(data)
+    goals.check_compatible(env)
+    return data, goals

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import assert_diffsubgoal_learns_on_widened_goals
+from helpers import assert_diffsubgoal_learns_on_widened_goals, widened_dataset
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import generate_dataset
 from sb3_diffsubgoal.envs.gripper_goal import GripperInGoal, with_gripper_in_goal
 
 ENV_ID = "FetchPickAndPlace-v4"
@@ -59,11 +58,7 @@ def test_data_get_the_wrapped_envs_goals_and_diffsubgoal_learns_on_them() -> Non
     DiffSubgoal trains on them with 6-D subgoals; its goal-reached test (``goal_threshold``) reads the whole vector, so
     a subgoal whose object part is met and whose gripper part is not is not reached."""
     env = GripperInGoal(make_goal_env(ENV_ID))
-    data = generate_dataset(ENV_ID, 300, seed=0, progress_bar=False)
-    with pytest.raises(ValueError, match="achieved_goal"):
-        data.check_compatible(env)
-    goals = with_gripper_in_goal(data)
-    goals.check_compatible(env)
+    data, goals = widened_dataset(env, ENV_ID, 300, with_gripper_in_goal)
     assert np.array_equal(goals.achieved_goal[:, :3], data.observation[:, :3])
     assert np.array_equal(goals.achieved_goal[:, 3:], data.achieved_goal)
     assert np.array_equal(goals.episode_lengths, data.episode_lengths) and goals.metadata["goal_space"] == "gripper_in_goal"

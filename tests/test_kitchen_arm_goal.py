@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import assert_diffsubgoal_learns_on_widened_goals
+from helpers import assert_diffsubgoal_learns_on_widened_goals, widened_dataset
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_diffsubgoal.common.wrappers import make_goal_env
-from sb3_diffsubgoal.datasets import generate_dataset
 from sb3_diffsubgoal.envs.kitchen_arm_goal import EndEffectorInGoal, with_end_effector_in_goal
 
 ENV_ID = "FrankaKitchenGoal-v1"
@@ -61,11 +60,7 @@ def test_data_get_the_wrapped_envs_goals_and_diffsubgoal_learns_on_them() -> Non
     home), refuses other envs' data, and DiffSubgoal trains on them with 14-D subgoals, its goal-reached test reading
     the end effector too."""
     env = EndEffectorInGoal(make_goal_env(ENV_ID))
-    data = generate_dataset(ENV_ID, 400, seed=0, progress_bar=False)
-    with pytest.raises(ValueError, match="achieved_goal"):
-        data.check_compatible(env)
-    goals = with_end_effector_in_goal(data)
-    goals.check_compatible(env)
+    data, goals = widened_dataset(env, ENV_ID, 400, with_end_effector_in_goal)
     assert (
         np.array_equal(goals.achieved_goal[:, 3:], data.achieved_goal)
         and goals.metadata["goal_space"] == "end_effector_in_goal"
