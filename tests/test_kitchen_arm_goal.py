@@ -73,3 +73,30 @@ def test_data_get_the_wrapped_envs_goals_and_diffsubgoal_learns_on_them() -> Non
         with_end_effector_in_goal(goals)
 
     assert_diffsubgoal_learns_on_widened_goals(env, goals, goal_dim=14)
+
+
+def test_a_generated_source_gives_the_data_the_wrapped_envs_goals(tmp_path, monkeypatch) -> None:
+    """``&goals=end_effector_in_goal`` (rl-zoo3's route to the wrapper): a source whose goals disagree with the env's
+    is refused before anything is generated, naming the parameter; the loaded data hold the end effector's position
+    from their own joint angles and the cached data keep the generator's 11-D goals."""
+    from sb3_diffsubgoal.datasets import DatasetError, cached_dataset_path, check_dataset_source, load_dataset
+    from sb3_diffsubgoal.datasets.cache import CACHE_ENV_VAR
+    from sb3_diffsubgoal.datasets.sources import load_dataset_source
+    from sb3_diffsubgoal.envs.kitchen_arm_goal import EndEffectorKinematics
+
+    monkeypatch.setenv(CACHE_ENV_VAR, str(tmp_path))
+    plain_source = f"generated:{ENV_ID}?n_steps=120&seed=1"
+    source = plain_source + "&goals=end_effector_in_goal"
+    wrapped, plain = EndEffectorInGoal(make_goal_env(ENV_ID)), make_goal_env(ENV_ID)
+    for env, wrong, shape in ((wrapped, plain_source, 11), (plain, source, 14)):
+        with pytest.raises(DatasetError, match=rf"'achieved_goal' has shape \({shape},\).*'&goals=end_effector_in_goal'"):
+            check_dataset_source(wrong, env.observation_space, ENV_ID)
+    assert not (tmp_path / "datasets").exists()  # refused before anything was generated
+
+    checked = check_dataset_source(source, wrapped.observation_space, ENV_ID)
+    data = load_dataset_source(checked, wrapped.observation_space, env_id=ENV_ID)
+    cached = load_dataset(cached_dataset_path(ENV_ID, 120, seed=1))
+    kinematics = EndEffectorKinematics(wrapped.unwrapped.robot)
+    assert data.goal_dim == 14 and cached.goal_dim == 11 and np.array_equal(data.achieved_goal[:, 3:], cached.achieved_goal)
+    assert np.allclose(data.achieved_goal[:, :3], kinematics.positions(cached.observation))
+    assert np.ptp(data.achieved_goal[:, :3], axis=0).max() > 0.05  # the scripted arm moved: the positions are not home

@@ -14,7 +14,7 @@ from __future__ import annotations
 import functools
 import os
 from collections.abc import Callable
-from typing import TypeAlias, TypeGuard
+from typing import NamedTuple, TypeAlias, TypeGuard
 
 import gymnasium as gym
 import numpy as np
@@ -32,6 +32,18 @@ DatasetSource: TypeAlias = str | os.PathLike | ObservationDataset
 
 GENERATED_PREFIX = "generated:"
 _SOURCE_PARAMETERS = ("n_steps", "seed", "goals")
+
+
+class GoalConversion(NamedTuple):
+    """
+    A ``&goals=<name>`` conversion of generated data: the goals of an env whose goal space a wrapper widened.
+
+    :param wrapper: The wrapper's class name (for messages)
+    :param convert: ``fn(dataset) -> dataset`` with the wrapper's goals
+    """
+
+    wrapper: str
+    convert: Callable[[ObservationDataset], ObservationDataset]
 
 
 class GeneratedSource(str):
@@ -83,9 +95,10 @@ def parse_dataset_source(source: str) -> tuple[str, int, int]:
 
 def source_goal_conversion(source: str) -> str | None:
     """
-    The goal conversion a ``"generated:..."`` source asks for with ``&goals=<name>``: ``"gripper_in_goal"`` gives the
-    data :class:`~sb3_diffsubgoal.envs.gripper_goal.GripperInGoal`'s goals (for an env wrapped in it, e.g. rl-zoo3's
-    ``env_wrapper``); None without the parameter.
+    The goal conversion a ``"generated:..."`` source asks for with ``&goals=<name>`` (:func:`goal_conversions`):
+    ``"gripper_in_goal"`` gives the data :class:`~sb3_diffsubgoal.envs.gripper_goal.GripperInGoal`'s goals,
+    ``"end_effector_in_goal"`` :class:`~sb3_diffsubgoal.envs.kitchen_arm_goal.EndEffectorInGoal`'s (for an env wrapped
+    in it, e.g. by rl-zoo3's ``env_wrapper``); None without the parameter.
 
     :param source: The source string
     :return: The conversion's name, or None
@@ -182,7 +195,8 @@ def _check_generated_observations(source: GeneratedSource, observation_space: sp
     Check that the env's observations have the dims of the data the source will generate (after its ``goals=``
     conversion), so that a mismatch is reported when the model is built rather than after the data are generated:
     a generator that makes its env with other arguments than ``gym.make``'s defaults (AntMaze-v5: without the 78
-    contact forces), or an env whose goals a wrapper widened (``GripperInGoal``: ``&goals=gripper_in_goal``).
+    contact forces), or an env whose goals a wrapper widened (``GripperInGoal``: ``&goals=gripper_in_goal``,
+    ``EndEffectorInGoal``: ``&goals=end_effector_in_goal``).
 
     :param source: The parsed source
     :param observation_space: Goal ``Dict`` observation space of the env
@@ -207,10 +221,11 @@ def _check_generated_observations(source: GeneratedSource, observation_space: sp
                 f"{arguments}"
             )
         conversion = f" (after goals={source.goals})" if source.goals else ""
+        wrapped = ", ".join(f"one in {kind.wrapper} '&goals={name}'" for name, kind in goal_conversions().items())
         raise DatasetError(
             f"offline_dataset {str(source)!r}: the generated data's '{key}' has shape {shape}{conversion} but the env's "
-            f"'{key}' space has shape {observation_space[key].shape}: an env wrapped in GripperInGoal needs "
-            "'&goals=gripper_in_goal' in the source, an unwrapped one none"
+            f"'{key}' space has shape {observation_space[key].shape}: an env whose goals a wrapper widened needs the "
+            f"wrapper's conversion in the source ({wrapped}), an unwrapped one none"
         )
 
 
@@ -298,17 +313,23 @@ def load_dataset_source(
     return dataset
 
 
-def goal_conversions() -> dict[str, Callable[[ObservationDataset], ObservationDataset]]:
+def goal_conversions() -> dict[str, GoalConversion]:
     """
     The goal conversions a ``"generated:..."`` source may ask for with ``&goals=<name>``, by name: each gives the
     generated data the goals of an env whose goal space a wrapper widened (``"gripper_in_goal"``:
-    :class:`~sb3_diffsubgoal.envs.gripper_goal.GripperInGoal`).
+    :class:`~sb3_diffsubgoal.envs.gripper_goal.GripperInGoal`, ``"end_effector_in_goal"``:
+    :class:`~sb3_diffsubgoal.envs.kitchen_arm_goal.EndEffectorInGoal`).
 
-    :return: ``{name: fn(dataset) -> dataset}``
+    :return: ``{name: GoalConversion}``
     """
-    from sb3_diffsubgoal.envs.gripper_goal import with_gripper_in_goal  # here: it imports the datasets package itself
+    # imported here: the env modules import the datasets package themselves
+    from sb3_diffsubgoal.envs.gripper_goal import with_gripper_in_goal
+    from sb3_diffsubgoal.envs.kitchen_arm_goal import with_end_effector_in_goal
 
-    return {"gripper_in_goal": with_gripper_in_goal}
+    return {
+        "gripper_in_goal": GoalConversion("GripperInGoal", with_gripper_in_goal),
+        "end_effector_in_goal": GoalConversion("EndEffectorInGoal", with_end_effector_in_goal),
+    }
 
 
 def convert_goals(dataset: ObservationDataset, goals: str | None) -> ObservationDataset:
@@ -319,7 +340,7 @@ def convert_goals(dataset: ObservationDataset, goals: str | None) -> Observation
     :param goals: The conversion's name, or None
     :return: The converted dataset
     """
-    return dataset if goals is None else goal_conversions()[goals](dataset)
+    return dataset if goals is None else goal_conversions()[goals].convert(dataset)
 
 
 def resolve_dataset_source(source: str, cache_dir: str | os.PathLike | None = None) -> str:
