@@ -69,8 +69,10 @@ def test_data_get_the_wrapped_envs_goals_and_diffsubgoal_learns_on_them() -> Non
     home = env.kinematics.home
     assert np.linalg.norm(goals.achieved_goal[starts, :3] - home, axis=1).max() < 0.01
     assert np.median(np.linalg.norm(goals.achieved_goal[:, :3] - home, axis=1)) > 0.1  # the scripted arm travels
-    with pytest.raises(ValueError, match="goal dim 14"):
-        with_end_effector_in_goal(goals)
+    for model_env in (None, env):  # widened data are refused, whether the kitchen's model comes bare or wrapped
+        with pytest.raises(ValueError, match=r"11-D goals.*goal dim 14"):
+            with_end_effector_in_goal(goals, model_env)
+    assert np.array_equal(with_end_effector_in_goal(data, env).achieved_goal, goals.achieved_goal)
 
     assert_diffsubgoal_learns_on_widened_goals(env, goals, goal_dim=14)
 

@@ -89,13 +89,13 @@ def with_end_effector_in_goal(dataset: ObservationDataset, env: gym.Env | None =
     xyz, object joints]``; observations, episodes and actions are kept.
 
     :param dataset: ``FrankaKitchenGoal-v1`` data (59-D observations, the object joints as achieved goals)
-    :param env: A ``FrankaKitchenGoal-v1`` env whose model to use (one is made and closed when None)
+    :param env: A ``FrankaKitchenGoal-v1`` env whose model to use, wrapped or not (one is made and closed when None)
     :return: A new dataset (its metadata say ``goal_space: "end_effector_in_goal"``)
     """
     own_env = env is None
     kitchen = gym.make(KITCHEN_GOAL_ID) if env is None else env
     try:
-        space = cast(spaces.Dict, kitchen.observation_space)
+        space = cast(spaces.Dict, kitchen.unwrapped.observation_space)  # the kitchen's own, under any goal wrapper
         observation_dim, goal_dim = (cast(spaces.Box, space[key]).shape[0] for key in ("observation", "achieved_goal"))
         if dataset.observation_dim != observation_dim or dataset.goal_dim != goal_dim:
             raise ValueError(
