@@ -475,6 +475,73 @@ def table_variants(grouped: dict[str, dict[str, list[dict]]], key: str, planned:
     return "\n".join(lines)
 
 
+def paired_differences(runs: list[dict], reference: list[dict]) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """
+    A variant's success minus its reference's, seed by seed, at the evaluations both have.
+
+    :param runs: The variant's runs (one per seed).
+    :param reference: The reference variant's runs.
+    :return: The seeds both have, the shared evaluation steps (n_points,), the differences (n_seeds, n_points).
+    """
+    by_seed = {}
+    for name, group in (("variant", runs), ("reference", reference)):
+        seeds = [run["seed"] for run in group]
+        if len(set(seeds)) != len(seeds):
+            files = ", ".join(sorted(run["_file"] for run in group))
+            raise ValueError(f"the {name} has several runs of one seed ({files}): pair them by hand")
+        by_seed[name] = {run["seed"]: {point["steps"]: point["success_rate"] for point in run["curve"]} for run in group}
+    seeds = sorted(by_seed["variant"].keys() & by_seed["reference"].keys())
+    shared = [set(by_seed[name][seed]) for seed in seeds for name in by_seed]
+    steps = np.array(sorted(set.intersection(*shared))) if shared else np.array([], dtype=int)
+    differences = np.array(
+        [[by_seed["variant"][seed][step] - by_seed["reference"][seed][step] for step in steps] for seed in seeds]
+    )
+    return seeds, steps, differences.reshape(len(seeds), len(steps))
+
+
+def table_paired_differences(
+    grouped: dict[str, dict[str, list[dict]]], key: str, reference: object, paired_with: dict[object, object | None]
+) -> str:
+    """
+    Each variant against its reference on the same seeds: the mean paired difference in success at each evaluation
+    both have, with its 95 % t-interval over the paired seeds (``*`` where the interval leaves out 0, from 3 seeds:
+    two seeds that differ by the same amount give an interval of width 0), and each seed's difference at the last one.
+
+    :param grouped: Runs by env and value of ``key``.
+    :param key: The argument the variants differ in.
+    :param reference: The value of ``key`` the variants are compared with.
+    :param paired_with: Variants compared with another value instead (None: with none, no row).
+    :return: The markdown table.
+    """
+    lines = [
+        f"| env | `{key}` | reference | paired seeds | success minus the reference's at each eval: mean ± 95 % CI (t, over the"
+        " paired seeds; * where it leaves out 0, from 3 seeds) | per seed at the last shared eval |",
+        "|---|---|---|---|---|---|",
+    ]
+    for env, variants in sorted(grouped.items()):
+        for variant in sorted(variants, key=natural_order):
+            against = paired_with.get(variant, reference)
+            if variant == reference or against is None or against not in variants:
+                continue
+            seeds, steps, differences = paired_differences(variants[variant], variants[against])
+            first = f"| {env} | `{variant}` | `{against}` | {len(seeds)} |"
+            if not seeds or not len(steps):
+                lines.append(f"{first} no seed and evaluation shared | - |")
+                continue
+            cells = []
+            for index, step in enumerate(steps):
+                mean, half_width = mean_and_ci(differences[:, index])
+                interval = (
+                    f" ± {half_width:.2f}{'*' if len(seeds) > 2 and abs(mean) > half_width else ''}" if len(seeds) > 1 else ""
+                )
+                cells.append(f"{_steps(int(step))}: {mean:+.2f}{interval}")
+            last = ", ".join(
+                f"{difference:+.2f} (seed {seed})" for seed, difference in zip(seeds, differences[:, -1], strict=True)
+            )
+            lines.append(f"{first} {'; '.join(cells)} | {last} |")
+    return "\n".join(lines)
+
+
 def table_rerun(reruns: dict[str, dict[str, list[dict]]], earlier: dict[str, dict[str, list[dict]]]) -> str:
     """Each re-run next to the committed run of the same env, algorithm and seed, at the evaluations both have."""
     lines = [
@@ -1024,6 +1091,10 @@ class Study:
     k_reference: str | None = None
     # the value of ``key`` in runs recorded before train.py had the argument (none: every run must have it)
     value_before_it_existed: object = None
+    # the value of ``key`` the others are paired with, seed by seed, in a table of differences (none: no such table),
+    # and the values paired with another one instead (or, as None, with none)
+    reference: object = None
+    paired_with: tuple[tuple[object, object | None], ...] = ()
 
     def load(self, results: str) -> dict[str, dict[str, list[dict]]]:
         folders = [os.path.join(results, folder) for folder in self.folders]
@@ -1082,6 +1153,8 @@ STUDIES = {
         "tag",
         "diffsubgoal",
         grid="ablations_medium",
+        reference="_k25",
+        paired_with=(("_goal_6_6", None), ("_unsuccess_6_6", "_goal_6_6")),  # both on the one goal cell (6, 6)
         figures=(  # the reference is k = 25 (the default); the k-ablation has its own figure (plot_subgoal_steps)
             ("switches", ("_k25", "_no_subgoals", "_no_guidance", "_neither")),  # the paper's Fig. 10
             ("data", ("_k25", "_mini", "_incomplete", "_noisy")),
@@ -1096,6 +1169,7 @@ STUDIES = {
         "tag",
         "diffsubgoal",
         grid="ablations_fetchreach",
+        reference="_k15",
         figures=(("switches", ("_k15", "_no_subgoals", "_no_guidance", "_neither")),),
     ),
     # The same ablations on the shipped FetchReach settings (grid ablations_fetchreach_tuned, --results
@@ -1107,6 +1181,7 @@ STUDIES = {
         "diffsubgoal",
         grid="ablations_fetchreach_tuned",
         k_reference="_normalized_gamma095_lr1e-3",
+        reference="_normalized_gamma095_lr1e-3",
         figures=(
             ("subgoal_steps", ("_k5", "_normalized_gamma095_lr1e-3", "_k50")),
             (
@@ -1123,6 +1198,7 @@ STUDIES = {
         "tag",
         "diffsubgoal",
         grid="ablations_fetchreach_data",
+        reference="_normalized_gamma095_lr1e-3",
         figures=(
             ("data", ("_normalized_gamma095_lr1e-3", "_mini", "_incomplete", "_noisy")),
             ("rnd", ("_normalized_gamma095_lr1e-3", "_rnd_0.1")),
@@ -1182,6 +1258,21 @@ def env_section(env: str, envs: Sequence[str] = ()) -> str:
     return base(env)
 
 
+def study_tables(name: str, study: Study, folder: str) -> dict[str, str]:
+    """
+    A study's tables: its variants with their runs, and (with a reference) the paired differences, as ``{name}`` and
+    ``{name}_paired``; none without runs.
+    """
+    variants = study.load(folder)
+    if not variants:
+        return {}
+    tables = {name: table_variants(variants, study.key, study.planned()) + "\n\n" + table_runs(by_algorithm(variants))}
+    if study.reference is not None:
+        paired = table_paired_differences(variants, study.key, study.reference, dict(study.paired_with))
+        tables[f"{name}_paired"] = paired
+    return tables
+
+
 def sections(folder: str) -> dict[str, str]:
     """
     Every table that the result files in ``folder`` give, by section name.
@@ -1194,9 +1285,7 @@ def sections(folder: str) -> dict[str, str]:
     for env, algos in sorted(grouped.items()):
         out[env_section(env, sorted(grouped))] = table_env(env, algos)
     for name, study in STUDIES.items():
-        variants = study.load(folder)
-        if variants:
-            out[name] = table_variants(variants, study.key, study.planned()) + "\n\n" + table_runs(by_algorithm(variants))
+        out.update(study_tables(name, study, folder))
     for prefix, subfolder in COMPARISONS.items():
         compared = load_results(os.path.join(folder, subfolder))
         for env, algos in sorted(compared.items()):

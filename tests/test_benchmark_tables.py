@@ -341,6 +341,34 @@ def test_the_ablation_table_lists_every_planned_variant(tmp_path):
     assert [tag for tag in tags if tag.startswith("_k")] == ["_k5", "_k15", "_k25", "_k50", "_k100"]
 
 
+def test_the_ablations_are_paired_seed_by_seed_with_their_reference(tmp_path):
+    """The paired table subtracts the reference's success on the same seed at the same evaluation: a seed the
+    reference lacks is left out, an interval is starred only from 3 seeds, the one-goal-cell variants pair with each
+    other and not with k = 25, and two runs of one seed are refused."""
+    folder = tmp_path / "ablations_medium"
+    medium = {"env": "PointMaze_Medium-v3"}
+    for seed, (reference, variant) in enumerate([(0.8, 0.5), (0.9, 0.7), (0.7, 0.4), (None, 0.1)]):
+        if reference is not None:
+            write_run(folder, "diffsubgoal", seed, [0.5, reference], tag="_k25", **medium)
+        write_run(folder, "diffsubgoal", seed, [0.5, variant], tag="_no_guidance", **medium)
+    for seed, (goal, unsuccess) in enumerate([(1.0, 0.3), (0.9, 0.5)]):
+        write_run(folder, "diffsubgoal", seed, [goal, goal], tag="_goal_6_6", **medium)
+        write_run(folder, "diffsubgoal", seed, [unsuccess, unsuccess], tag="_unsuccess_6_6", **medium)
+    table = report.sections(str(tmp_path))["ablations_medium_paired"]
+    rows = table.splitlines()[2:]
+    assert rows == [  # differences -0.3, -0.2, -0.3: mean -0.27, t(2) 4.30 x standard error 0.033 = 0.14
+        "| PointMaze_Medium-v3 | `_no_guidance` | `_k25` | 3 | 2k: +0.00 ± 0.00; 4k: -0.27 ± 0.14* |"
+        " -0.30 (seed 0), -0.20 (seed 1), -0.30 (seed 2) |",
+        "| PointMaze_Medium-v3 | `_unsuccess_6_6` | `_goal_6_6` | 2 | 2k: -0.55 ± 1.91; 4k: -0.55 ± 1.91 |"
+        " -0.70 (seed 0), -0.40 (seed 1) |",
+    ]  # no row for the reference, nor for goal_6_6 (paired with none); seed 3 of no_guidance has no k = 25 twin
+
+    (folder / "PointMaze_Medium-v3_diffsubgoal_seed0_no_guidance.json").rename(folder / "copy_of_seed0_no_guidance.json")
+    write_run(folder, "diffsubgoal", 0, [0.5, 0.5], tag="_no_guidance", **medium)
+    with pytest.raises(ValueError, match="the variant has several runs of one seed"):
+        report.sections(str(tmp_path))
+
+
 def test_figures_are_drawn_for_every_study(tmp_path):
     """``report.py --figures`` over studies keyed by a number (pretrain_steps) and by tag (the ablations, with k)."""
     results = tmp_path / "results"
