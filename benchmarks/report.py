@@ -387,6 +387,85 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
+def success_at(runs: list[dict], step: int) -> tuple[float, float, int] | None:
+    """
+    :return: The mean success of ``runs`` at evaluation ``step``, the half-width of its 95 % t-interval and the
+        number of seeds, or None when a run has no evaluation there.
+    """
+    values = [next((point["success_rate"] for point in run["curve"] if point["steps"] == step), None) for run in runs]
+    if any(value is None for value in values):
+        return None
+    mean, half_width = mean_and_ci(np.array(values))
+    return mean, half_width, len(values)
+
+
+def overview_row(results: str, env: str, algos: dict[str, list[dict]]) -> str | None:
+    """
+    One env of one results folder at the largest budget that a DiffSubgoal row and an SB3 SAC+HER row (any variant
+    of either, HER without RND) both reached, or that the one of them the folder has reached: the best row of each
+    there, and the best of every other method (rows by label: each result tag its own; a row without an evaluation at
+    that budget is left out). None without either.
+    """
+    by_label: dict[str, list[dict]] = defaultdict(list)
+    for runs in algos.values():
+        for run in runs:
+            by_label[run_label(run)].append(run)
+
+    def kind(runs: list[dict]) -> str:
+        algo = runs[0]["algo"]
+        if algo.startswith("diffsubgoal"):
+            return "diffsubgoal"
+        return "sac_her" if algo.startswith("sac_her") and not algo.startswith("sac_her_rnd") else "other"
+
+    kinds = {label: kind(runs) for label, runs in by_label.items()}
+    reached = {
+        name: max((runs[0]["curve"][-1]["steps"] for label, runs in by_label.items() if kinds[label] == name), default=0)
+        for name in ("diffsubgoal", "sac_her")
+    }
+    if not any(reached.values()):
+        return None
+    step = min(value for value in reached.values() if value)
+    scored = {label: score for label, runs in by_label.items() if (score := success_at(runs, step)) is not None}
+
+    def to_80(label: str) -> int | None:
+        steps, success = curve_matrix(by_label[label])
+        return first_step_reaching(steps[steps <= step], success[:, steps <= step], 0.8)
+
+    def rank(label: str) -> tuple:  # higher success at the budget (to 2 places), then 80 % sooner, then more seeds
+        first = to_80(label)
+        return round(scored[label][0], 2), -(first if first is not None else np.inf), scored[label][2], -len(label)
+
+    def best(name: str) -> str:
+        labels = [label for label in scored if kinds[label] == name]
+        if not labels:
+            return "-"
+        label = max(labels, key=rank)
+        mean, half_width, seeds = scored[label]
+        interval = f" ± {half_width:.2f}" if seeds > 1 else ""
+        first = to_80(label)
+        reached_80 = _steps(first) if first is not None else f"> {_steps(step)}"
+        return f"{label}: {mean:.2f}{interval} ({seeds} seed{'s' if seeds > 1 else ''}; 80 % at {reached_80})"
+
+    return f"| {env} | `{results}` | {_steps(step)} | {best('diffsubgoal')} | {best('sac_her')} | {best('other')} |"
+
+
+def table_overview(folder: str) -> str:
+    """
+    Where DiffSubgoal stands against SB3 SAC+HER on every env of the main results folder and of the comparisons
+    (:data:`COMPARISONS`): success at the largest budget both reached, mean ± 95 % t-interval over seeds.
+    """
+    lines = [
+        "| env | results | online steps | best DiffSubgoal row | best SB3 SAC+HER row | best other method |",
+        "|---|---|---|---|---|---|",
+    ]
+    rows = []
+    for subfolder in ("", *COMPARISONS.values(), *OVERVIEW_STUDY_FOLDERS):
+        for env, algos in load_results(os.path.join(folder, subfolder)).items():
+            if row := overview_row(f"benchmarks/results/{subfolder}" if subfolder else "benchmarks/results", env, algos):
+                rows.append((env, subfolder, row))
+    return "\n".join(lines + [row for *_, row in sorted(rows)])
+
+
 def recording(algos: dict[str, list[dict]], key: str) -> dict[str, list[dict]]:
     """The algorithms (labels, as :func:`split_by_tag` gives them) whose every evaluation of every run recorded ``key``."""
     split = split_by_tag(algos)
@@ -1240,6 +1319,10 @@ COMPARISONS = {
     "kitchen": "kitchen",
 }
 
+# Study folders whose DiffSubgoal rows are the shipped settings (FetchReach, SawyerReach) or a larger pretraining
+# budget (Large), for the overview beside the comparisons
+OVERVIEW_STUDY_FOLDERS = ("fetchreach_normalized", "sawyerreach_tuned", "pointmaze_large_pretrain")
+
 # Re-runs of committed runs with newer code: section name -> results subfolder
 RERUNS = {"learning_unchanged": "unchanged"}
 
@@ -1281,7 +1364,7 @@ def sections(folder: str) -> dict[str, str]:
     :return: ``{section name: markdown}``
     """
     grouped = load_results(folder)
-    out = {"runs": table_runs(grouped), "commands": table_commands(grouped)}
+    out = {"runs": table_runs(grouped), "commands": table_commands(grouped), "overview": table_overview(folder)}
     for env, algos in sorted(grouped.items()):
         out[env_section(env, sorted(grouped))] = table_env(env, algos)
     for name, study in STUDIES.items():

@@ -341,6 +341,24 @@ def test_the_ablation_table_lists_every_planned_variant(tmp_path):
     assert [tag for tag in tags if tag.startswith("_k")] == ["_k5", "_k15", "_k25", "_k50", "_k100"]
 
 
+def test_the_overview_compares_the_best_rows_at_the_budget_both_reached(tmp_path):
+    """The overview takes the largest budget that a DiffSubgoal row and a SAC+HER row both reached, picks each kind's
+    best row there (success, then 80 % sooner), keeps SAC+HER+RND among the other methods, and leaves out a row
+    without an evaluation at that budget."""
+    folder = tmp_path / "pointmaze_large"
+    for seed in (0, 1):
+        write_run(folder, "diffsubgoal", seed, [0.5, 0.9, 0.9])
+        write_run(folder, "diffsubgoal", seed, [0.9, 0.9, 0.9], tag="_k50")  # as good at 4k, and 80 % sooner
+        write_run(folder, "sac_her", seed, [0.1, 0.3 + 0.2 * seed])
+        write_run(folder, "sac_her_rnd", seed, [0.2, 0.6])
+        write_run(folder, "gcsl", seed, [0.3])  # no evaluation at 4k
+    row = report.table_overview(str(tmp_path)).splitlines()[2]
+    assert row == (
+        "| PointMaze_Large-v3 | `benchmarks/results/pointmaze_large` | 4k | DiffSubgoal (k50): 0.90 ± 0.00 (2 seeds; 80 % at"
+        " 2k) | SB3 SAC+HER: 0.40 ± 1.27 (2 seeds; 80 % at > 4k) | SB3 SAC+HER+RND: 0.60 ± 0.00 (2 seeds; 80 % at > 4k) |"
+    )
+
+
 def test_the_ablations_are_paired_seed_by_seed_with_their_reference(tmp_path):
     """The paired table subtracts the reference's success on the same seed at the same evaluation: a seed the
     reference lacks is left out, an interval is starred only from 3 seeds, the one-goal-cell variants pair with each
