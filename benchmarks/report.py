@@ -418,8 +418,13 @@ def overview_row(results: str, env: str, algos: dict[str, list[dict]]) -> str | 
         return "sac_her" if algo.startswith("sac_her") and not algo.startswith("sac_her_rnd") else "other"
 
     kinds = {label: kind(runs) for label, runs in by_label.items()}
+    # a row's budget: the last evaluation every one of its seeds has; a kind's: its rows' largest
+    common = {
+        label: set.intersection(*({point["steps"] for point in run["curve"]} for run in runs))
+        for label, runs in by_label.items()
+    }
     reached = {
-        name: max((runs[0]["curve"][-1]["steps"] for label, runs in by_label.items() if kinds[label] == name), default=0)
+        name: max((max(steps, default=0) for label, steps in common.items() if kinds[label] == name), default=0)
         for name in ("diffsubgoal", "sac_her")
     }
     if not any(reached.values()):

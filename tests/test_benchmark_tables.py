@@ -342,14 +342,14 @@ def test_the_ablation_table_lists_every_planned_variant(tmp_path):
 
 
 def test_the_overview_compares_the_best_rows_at_the_budget_both_reached(tmp_path):
-    """The overview takes the largest budget that a DiffSubgoal row and a SAC+HER row both reached, picks each kind's
-    best row there (success, then 80 % sooner), keeps SAC+HER+RND among the other methods, and leaves out a row
-    without an evaluation at that budget."""
+    """The overview takes the largest budget that a DiffSubgoal row and a SAC+HER row both reached with all their
+    seeds, picks each kind's best row there (success, then 80 % sooner), keeps SAC+HER+RND among the other methods,
+    and leaves out a row without an evaluation at that budget."""
     folder = tmp_path / "pointmaze_large"
     for seed in (0, 1):
         write_run(folder, "diffsubgoal", seed, [0.5, 0.9, 0.9])
         write_run(folder, "diffsubgoal", seed, [0.9, 0.9, 0.9], tag="_k50")  # as good at 4k, and 80 % sooner
-        write_run(folder, "sac_her", seed, [0.1, 0.3 + 0.2 * seed])
+        write_run(folder, "sac_her", seed, [0.1, 0.3 + 0.2 * seed, 0.9][: 3 - seed])  # seed 1 stopped at 4k: the budget
         write_run(folder, "sac_her_rnd", seed, [0.2, 0.6])
         write_run(folder, "gcsl", seed, [0.3])  # no evaluation at 4k
     row = report.table_overview(str(tmp_path)).splitlines()[2]
