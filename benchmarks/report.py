@@ -618,9 +618,10 @@ def table_paired_differences(
                 interval = (
                     f" ± {half_width:.2f}{'*' if len(seeds) > 2 and abs(mean) > half_width else ''}" if len(seeds) > 1 else ""
                 )
-                cells.append(f"{_steps(int(step))}: {mean:+.2f}{interval}")
+                cells.append(f"{_steps(int(step))}: {round(mean, 2) or 0.0:+.2f}{interval}")  # no "-0.00"
             last = ", ".join(
-                f"{difference:+.2f} (seed {seed})" for seed, difference in zip(seeds, differences[:, -1], strict=True)
+                f"{round(difference, 2) or 0.0:+.2f} (seed {seed})"
+                for seed, difference in zip(seeds, differences[:, -1], strict=True)
             )
             lines.append(f"{first} {'; '.join(cells)} | {last} |")
     return "\n".join(lines)
