@@ -387,12 +387,17 @@ def table_comparison(env: str, algos: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
+def success_by_step(run: dict) -> dict[int, float]:
+    """A run's success rate at each of its evaluations, by online steps."""
+    return {point["steps"]: point["success_rate"] for point in run["curve"]}
+
+
 def success_at(runs: list[dict], step: int) -> tuple[float, float, int] | None:
     """
     :return: The mean success of ``runs`` at evaluation ``step``, the half-width of its 95 % t-interval and the
         number of seeds, or None when a run has no evaluation there.
     """
-    values = [next((point["success_rate"] for point in run["curve"] if point["steps"] == step), None) for run in runs]
+    values = [success_by_step(run).get(step) for run in runs]
     if any(value is None for value in values):
         return None
     mean, half_width = mean_and_ci(np.array(values))
@@ -419,10 +424,7 @@ def overview_row(results: str, env: str, algos: dict[str, list[dict]]) -> str | 
 
     kinds = {label: kind(runs) for label, runs in by_label.items()}
     # a row's budget: the last evaluation every one of its seeds has; a kind's: its rows' largest
-    common = {
-        label: set.intersection(*({point["steps"] for point in run["curve"]} for run in runs))
-        for label, runs in by_label.items()
-    }
+    common = {label: set.intersection(*(set(success_by_step(run)) for run in runs)) for label, runs in by_label.items()}
     reached = {
         name: max((max(steps, default=0) for label, steps in common.items() if kinds[label] == name), default=0)
         for name in ("diffsubgoal", "sac_her")
@@ -432,12 +434,14 @@ def overview_row(results: str, env: str, algos: dict[str, list[dict]]) -> str | 
     step = min(value for value in reached.values() if value)
     scored = {label: score for label, runs in by_label.items() if (score := success_at(runs, step)) is not None}
 
-    def to_80(label: str) -> int | None:
+    def first_80(label: str) -> int | None:
         steps, success = curve_matrix(by_label[label])
         return first_step_reaching(steps[steps <= step], success[:, steps <= step], 0.8)
 
+    to_80 = {label: first_80(label) for label in scored}
+
     def rank(label: str) -> tuple:  # higher success at the budget (to 2 places), then 80 % sooner, then more seeds
-        first = to_80(label)
+        first = to_80[label]
         return round(scored[label][0], 2), -(first if first is not None else np.inf), scored[label][2], -len(label)
 
     def best(name: str) -> str:
@@ -447,7 +451,7 @@ def overview_row(results: str, env: str, algos: dict[str, list[dict]]) -> str | 
         label = max(labels, key=rank)
         mean, half_width, seeds = scored[label]
         interval = f" ± {half_width:.2f}" if seeds > 1 else ""
-        first = to_80(label)
+        first = to_80[label]
         reached_80 = _steps(first) if first is not None else f"> {_steps(step)}"
         return f"{label}: {mean:.2f}{interval} ({seeds} seed{'s' if seeds > 1 else ''}; 80 % at {reached_80})"
 
@@ -573,7 +577,7 @@ def paired_differences(runs: list[dict], reference: list[dict]) -> tuple[list[in
         if len(set(seeds)) != len(seeds):
             files = ", ".join(sorted(run["_file"] for run in group))
             raise ValueError(f"the {name} has several runs of one seed ({files}): pair them by hand")
-        by_seed[name] = {run["seed"]: {point["steps"]: point["success_rate"] for point in run["curve"]} for run in group}
+        by_seed[name] = {run["seed"]: success_by_step(run) for run in group}
     seeds = sorted(by_seed["variant"].keys() & by_seed["reference"].keys())
     shared = [set(by_seed[name][seed]) for seed in seeds for name in by_seed]
     steps = np.array(sorted(set.intersection(*shared))) if shared else np.array([], dtype=int)
@@ -637,7 +641,7 @@ def table_rerun(reruns: dict[str, dict[str, list[dict]]], earlier: dict[str, dic
         for algo, runs in sorted(algos.items()):
             for run in runs:
                 before = [old for old in earlier.get(env, {}).get(algo, []) if old["seed"] == run["seed"]]
-                old_curve = {point["steps"]: point["success_rate"] for point in before[0]["curve"]} if before else {}
+                old_curve = success_by_step(before[0]) if before else {}
                 old_file = f"`{before[0]['_file']}`" if before else "none"
                 commit = short_commit(run.get("provenance"))
                 for point in run["curve"]:
